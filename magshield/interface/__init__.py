@@ -1,0 +1,1 @@
+"""User-facing interface: the ``magshield`` command line and rerun logging."""

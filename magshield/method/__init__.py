@@ -1,0 +1,1 @@
+"""The MagShield method and its peers. Never imports ``magshield.sim``: it runs on real data."""

@@ -1,0 +1,287 @@
+"""The Recording file: raw IMU streams plus metadata plus (for simulated data) the truth.
+
+This is the one contract between the simulator and the method. One ``.npz`` per recording.
+The method side reads only the raw part (never a ``true_`` key), so it runs on real data too.
+
+Keys (T frames, N = 6 IMUs in :data:`magshield.constants.IMU_NAMES` order):
+
+=================  ==============  ============================================================
+key                shape           meaning
+=================  ==============  ============================================================
+schema             ()              schema version string, :data:`SCHEMA_VERSION`
+imu_names          (6,)            IMU names, must equal ``IMU_NAMES``
+t                  (T,)            sample times, s, strictly increasing
+acc_S              (T, 6, 3)       specific force in sensor frame S, m/s^2
+gyr_S              (T, 6, 3)       angular velocity in S, rad/s
+mag_S              (T, 6, 3)       magnetic field in S, normalised by ``|earth_field_W|``
+earth_field_W      (3,)            Earth field in W, tesla
+meta               ()              JSON text: clip, scene, sensor preset, seed, rates, skeleton
+true_R_WS          (T, 6, 3, 3)    true sensor orientation, sensor to world
+true_p_W           (T, 6, 3)       true sensor position in W, m
+true_B_W           (T, 6, 3)       true field at the sensor in W, tesla
+true_R_SB          (6, 3, 3)       true mounting, bone frame to sensor frame
+true_joint_R_W     (T, 24, 3, 3)   true global joint (segment) orientations, SMPL order
+true_joint_p_W     (T, 24, 3)      true global joint positions in W, m
+=================  ==============  ============================================================
+
+Optional keys (validated when present): ``true_norm_ratio`` (T, 6), ``true_field_angle`` (T, 6)
+rad, ``true_heading_dev`` (T, 6) rad, ``true_disturbed`` (T, 6) bool, ``saturated`` (T, 6, 3)
+bool (per axis: acc, gyr, mag share the flag array ``saturated_acc``/``_gyr``/``_mag``).
+Any other key is kept as an extra array and round-trips unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .constants import IMU_NAMES, NUM_IMUS, NUM_JOINTS
+
+SCHEMA_VERSION = "magshield.recording/1"
+
+#: Raw keys the method may read; shape templates use T for the frame count.
+RAW_KEYS: dict[str, tuple] = {
+    "t": ("T",),
+    "acc_S": ("T", NUM_IMUS, 3),
+    "gyr_S": ("T", NUM_IMUS, 3),
+    "mag_S": ("T", NUM_IMUS, 3),
+    "earth_field_W": (3,),
+}
+#: Truth keys, required in simulated recordings (``has_truth``).
+TRUTH_KEYS: dict[str, tuple] = {
+    "true_R_WS": ("T", NUM_IMUS, 3, 3),
+    "true_p_W": ("T", NUM_IMUS, 3),
+    "true_B_W": ("T", NUM_IMUS, 3),
+    "true_R_SB": (NUM_IMUS, 3, 3),
+    "true_joint_R_W": ("T", NUM_JOINTS, 3, 3),
+    "true_joint_p_W": ("T", NUM_JOINTS, 3),
+}
+#: Optional keys, validated when present.
+OPTIONAL_KEYS: dict[str, tuple] = {
+    "true_norm_ratio": ("T", NUM_IMUS),
+    "true_field_angle": ("T", NUM_IMUS),
+    "true_heading_dev": ("T", NUM_IMUS),
+    "true_disturbed": ("T", NUM_IMUS),
+    "saturated_acc": ("T", NUM_IMUS, 3),
+    "saturated_gyr": ("T", NUM_IMUS, 3),
+    "saturated_mag": ("T", NUM_IMUS, 3),
+}
+
+
+class RecordingError(ValueError):
+    """A Recording file or array is malformed; the message names the file and the key."""
+
+
+def check_shape(name: str, arr: np.ndarray, template: tuple, T: int | None, where: str = "") -> int:
+    """Check ``arr.shape`` against ``template`` ("T" = frame count). Returns T (learnt if None)."""
+    shape = np.shape(arr)
+    loc = f"{where}: " if where else ""
+    if len(shape) != len(template):
+        raise RecordingError(f"{loc}key {name!r} has shape {shape}, expected {_fmt(template)}")
+    for dim, want in zip(shape, template, strict=True):
+        if want == "T":
+            if T is None:
+                T = dim
+            elif dim != T:
+                raise RecordingError(
+                    f"{loc}key {name!r} has shape {shape}: {dim} frames, expected T = {T}"
+                )
+        elif dim != want:
+            raise RecordingError(f"{loc}key {name!r} has shape {shape}, expected {_fmt(template)}")
+    return T if T is not None else -1
+
+
+def _fmt(template: tuple) -> str:
+    return "(" + ", ".join(str(d) for d in template) + ")"
+
+
+@dataclass
+class Recording:
+    """One recording: raw streams, metadata and optional truth. See the module docstring."""
+
+    t: np.ndarray
+    acc_S: np.ndarray
+    gyr_S: np.ndarray
+    mag_S: np.ndarray
+    earth_field_W: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    imu_names: tuple[str, ...] = IMU_NAMES
+    schema: str = SCHEMA_VERSION
+
+    # ---- derived -------------------------------------------------------------------------
+    @property
+    def num_frames(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def has_truth(self) -> bool:
+        return all(k in self.truth for k in TRUTH_KEYS)
+
+    @property
+    def rate_hz(self) -> float:
+        """Nominal sample rate from the median sample interval, Hz."""
+        return float(1.0 / np.median(np.diff(self.t)))
+
+    @property
+    def earth_field_T(self) -> float:
+        """Earth-field magnitude, tesla (the magnetometer's normalisation)."""
+        return float(np.linalg.norm(self.earth_field_W))
+
+    def raw(self) -> Recording:
+        """A copy without any truth: what the method side is allowed to see."""
+        return Recording(
+            t=self.t, acc_S=self.acc_S, gyr_S=self.gyr_S, mag_S=self.mag_S,
+            earth_field_W=self.earth_field_W, meta=dict(self.meta), truth={},
+            extras={k: v for k, v in self.extras.items() if not k.startswith("true_")},
+            imu_names=self.imu_names, schema=self.schema,
+        )
+
+    def slice(self, start: int, stop: int) -> Recording:
+        """Frames ``[start, stop)`` of every time-major array."""
+        T = self.num_frames
+
+        def cut(a: np.ndarray) -> np.ndarray:
+            return a[start:stop] if a.ndim and a.shape[0] == T else a
+
+        return Recording(
+            t=self.t[start:stop], acc_S=self.acc_S[start:stop], gyr_S=self.gyr_S[start:stop],
+            mag_S=self.mag_S[start:stop], earth_field_W=self.earth_field_W, meta=dict(self.meta),
+            truth={k: (v if k == "true_R_SB" else cut(v)) for k, v in self.truth.items()},
+            extras={k: cut(v) for k, v in self.extras.items()},
+            imu_names=self.imu_names, schema=self.schema,
+        )
+
+    # ---- validation ------------------------------------------------------------------------
+    def validate(self, where: str = "") -> None:
+        """Raise :class:`RecordingError` naming the key if any array is malformed."""
+        loc = f"{where}: " if where else ""
+        if self.schema != SCHEMA_VERSION:
+            raise RecordingError(
+                f"{loc}key 'schema' is {self.schema!r}, this version reads {SCHEMA_VERSION!r}"
+            )
+        if tuple(self.imu_names) != IMU_NAMES:
+            raise RecordingError(
+                f"{loc}key 'imu_names' is {tuple(self.imu_names)}, expected {IMU_NAMES}"
+            )
+        T = None
+        for name, tmpl in RAW_KEYS.items():
+            T = check_shape(name, getattr(self, name), tmpl, T, where)
+        if T < 2:
+            raise RecordingError(f"{loc}key 't' has {T} frames, need at least 2")
+        if not np.all(np.isfinite(self.t)):
+            raise RecordingError(f"{loc}key 't' contains non-finite times")
+        for name, tmpl in TRUTH_KEYS.items():
+            if name in self.truth:
+                check_shape(name, self.truth[name], tmpl, T, where)
+        for name, tmpl in OPTIONAL_KEYS.items():
+            arr = self.truth.get(name, self.extras.get(name))
+            if arr is not None:
+                check_shape(name, arr, tmpl, T, where)
+        if not np.all(np.isfinite(self.earth_field_W)) or self.earth_field_T <= 0:
+            raise RecordingError(f"{loc}key 'earth_field_W' must be a finite non-zero vector")
+
+    # ---- file I/O ------------------------------------------------------------------------
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {
+            "schema": np.array(self.schema),
+            "imu_names": np.array(self.imu_names),
+            "t": np.asarray(self.t, dtype=float),
+            "acc_S": np.asarray(self.acc_S, dtype=float),
+            "gyr_S": np.asarray(self.gyr_S, dtype=float),
+            "mag_S": np.asarray(self.mag_S, dtype=float),
+            "earth_field_W": np.asarray(self.earth_field_W, dtype=float),
+            "meta": np.array(json.dumps(self.meta, sort_keys=True, default=_json_default)),
+        }
+        out.update({k: np.asarray(v) for k, v in self.truth.items()})
+        out.update({k: np.asarray(v) for k, v in self.extras.items()})
+        return out
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Validate, then write atomically (temp file + rename) to ``path`` (.npz)."""
+        path = Path(path)
+        self.validate(str(path))
+        save_npz_atomic(path, self.to_arrays())
+        return path
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], where: str = "") -> Recording:
+        loc = f"{where}: " if where else ""
+        missing = [k for k in ("schema", "imu_names", *RAW_KEYS) if k not in arrays]
+        if missing:
+            raise RecordingError(f"{loc}missing key(s) {missing}")
+        meta_text = str(arrays["meta"]) if "meta" in arrays else "{}"
+        try:
+            meta = json.loads(meta_text)
+        except json.JSONDecodeError as e:
+            raise RecordingError(f"{loc}key 'meta' is not valid JSON: {e}") from None
+        known = {"schema", "imu_names", "meta", *RAW_KEYS}
+        truth = {k: np.asarray(v) for k, v in arrays.items() if k.startswith("true_")}
+        extras = {
+            k: np.asarray(v) for k, v in arrays.items() if k not in known and k not in truth
+        }
+        rec = cls(
+            t=np.asarray(arrays["t"], dtype=float),
+            acc_S=np.asarray(arrays["acc_S"], dtype=float),
+            gyr_S=np.asarray(arrays["gyr_S"], dtype=float),
+            mag_S=np.asarray(arrays["mag_S"], dtype=float),
+            earth_field_W=np.asarray(arrays["earth_field_W"], dtype=float),
+            meta=meta, truth=truth, extras=extras,
+            imu_names=tuple(str(n) for n in np.asarray(arrays["imu_names"]).reshape(-1)),
+            schema=str(arrays["schema"]),
+        )
+        rec.validate(where)
+        return rec
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, require_truth: bool = False) -> Recording:
+        """Read and validate a Recording ``.npz``; errors name the file and the key."""
+        path = Path(path)
+        arrays = load_npz(path, RecordingError)
+        rec = cls.from_arrays(arrays, str(path))
+        if require_truth and not rec.has_truth:
+            missing = [k for k in TRUTH_KEYS if k not in rec.truth]
+            raise RecordingError(f"{path}: needs the truth, missing key(s) {missing}")
+        return rec
+
+
+def load_npz(path: Path, error: type[Exception]) -> dict[str, np.ndarray]:
+    """Read all arrays of an ``.npz`` (no pickles); raise ``error`` naming the file on failure."""
+    if not path.exists():
+        raise error(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise error(f"{path}: not a readable .npz file ({e})") from None
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compressed: bool = False) -> None:
+    """Write an ``.npz`` to a temp file in the same folder, then rename: no half-written files."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            (np.savez_compressed if compressed else np.savez)(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

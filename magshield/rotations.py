@@ -1,0 +1,265 @@
+"""Rotation and frame helpers, vectorised over any leading batch dimensions.
+
+Conventions (DESIGN.md): ``R_AB`` maps B coordinates to A (``v_A = R_AB @ v_B``); quaternions are
+(w, x, y, z) inside the project and converted to scipy / rerun's (x, y, z, w) only through
+:func:`quat_wxyz_to_xyzw` / :func:`quat_xyzw_to_wxyz`. Rotation vectors are axis * angle in rad.
+The vertical axis (gravity axis) is z in every global frame (W and G).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def normalize(v: np.ndarray, axis: int = -1, eps: float = _EPS) -> np.ndarray:
+    """Unit vectors along ``axis``; zero vectors stay zero (no division by zero)."""
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v, axis=axis, keepdims=True)
+    return v / np.maximum(n, eps)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix. ``v``: (..., 3) -> (..., 3, 3) with ``skew(a) @ b == a x b``."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
+    )
+
+
+def exp_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vector (..., 3) rad -> rotation matrix (..., 3, 3)."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    theta2 = np.sum(rotvec * rotvec, axis=-1)[..., None, None]
+    theta = np.sqrt(theta2)
+    small = theta2 < 1e-12
+    # Taylor series below 1e-6 rad keeps full precision.
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    K = skew(rotvec)
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + a * K + b * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix (..., 3, 3) -> rotation vector (..., 3) rad, angle in [0, pi]."""
+    return quat_to_rotvec(matrix_to_quat(R))
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (..., 4) (w, x, y, z) -> rotation matrix (..., 3, 3). Normalises first."""
+    q = normalize(q)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix (..., 3, 3) -> unit quaternion (..., 4) (w, x, y, z) with w >= 0.
+
+    Shepperd's method: picks the numerically largest component per element.
+    """
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack(
+        [
+            np.stack([1 + tr, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                      R[..., 1, 0] - R[..., 0, 1]], -1),
+            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22,
+                      R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
+            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0],
+                      1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
+            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0],
+                      R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
+        ],
+        -2,
+    )  # (..., 4 candidates, 4)
+    diag = np.stack([tr, m00, m11, m22], -1)
+    best = np.argmax(diag, axis=-1)
+    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+    q = normalize(q)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_multiply(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Hamilton product ``q1 * q2`` of (..., 4) (w, x, y, z) quaternions (broadcasts)."""
+    q1 = np.asarray(q1, dtype=float)
+    q2 = np.asarray(q2, dtype=float)
+    w1, x1, y1, z1 = np.moveaxis(q1, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(q2, -1, 0)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        -1,
+    )
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """Conjugate (inverse for unit quaternions) of (..., 4) (w, x, y, z)."""
+    q = np.asarray(q, dtype=float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (..., 4) (w, x, y, z) -> rotation vector (..., 3), angle in [0, pi]."""
+    q = normalize(q)
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 0])
+    small = s < 1e-9
+    scale = np.where(small, 2.0 / np.maximum(q[..., 0], _EPS), angle / np.where(small, 1.0, s))
+    return v * scale[..., None]
+
+
+def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vector (..., 3) rad -> unit quaternion (..., 4) (w, x, y, z)."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    angle = np.linalg.norm(rotvec, axis=-1)
+    half = 0.5 * angle
+    small = angle < 1e-9
+    k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([np.cos(half)[..., None], rotvec * k[..., None]], -1)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation along the short arc.
+
+    q0, q1: (..., 4) (w, x, y, z); t: (...) in [0, 1] (broadcasts). Returns (..., 4).
+    """
+    q0 = normalize(q0)
+    q1 = normalize(q1)
+    t = np.asarray(t, dtype=float)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    omega = np.arccos(np.clip(dot, -1.0, 1.0))
+    so = np.sin(omega)
+    lin = so < 1e-8
+    so_safe = np.where(lin, 1.0, so)
+    w0 = np.where(lin, 1.0 - t, np.sin((1.0 - t) * omega) / so_safe)
+    w1 = np.where(lin, t, np.sin(t * omega) / so_safe)
+    return normalize(w0 * q0 + w1 * q1)
+
+
+def rot_z(angle: np.ndarray) -> np.ndarray:
+    """Rotation about the vertical (gravity) axis z: angle (...) rad -> (..., 3, 3)."""
+    angle = np.asarray(angle, dtype=float)
+    c, s = np.cos(angle), np.sin(angle)
+    z, o = np.zeros_like(angle), np.ones_like(angle)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def yaw_of(R: np.ndarray) -> np.ndarray:
+    """Heading (yaw about gravity, rad, in (-pi, pi]) of orientations R (..., 3, 3).
+
+    Defined through the swing-twist split about z: the twist angle of ``R`` about the vertical.
+    Well defined for any attitude except exactly upside down.
+    """
+    q = matrix_to_quat(R)
+    return _wrap(2.0 * np.arctan2(q[..., 3], q[..., 0]))
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles (rad) into [-pi, pi)."""
+    return _wrap(angle)
+
+
+def relative_yaw(R_est: np.ndarray, R_true: np.ndarray) -> np.ndarray:
+    """Yaw error (rad, about the global vertical) of ``R_est`` against ``R_true``.
+
+    Both (..., 3, 3) sensor-to-global. The error rotation ``R_est @ R_true^T`` is global-frame;
+    its twist about z is the heading error of the BROAD benchmark, with a sign.
+    """
+    R_err = np.asarray(R_est) @ np.swapaxes(np.asarray(R_true), -1, -2)
+    return yaw_of(R_err)
+
+
+def error_angles(q_est: np.ndarray, q_true: np.ndarray) -> dict[str, np.ndarray]:
+    """BROAD error decomposition (Laidig et al.) of estimated against true orientation.
+
+    q_est, q_true: (..., 4) (w, x, y, z), sensor-to-global. ``q_e = q_est * conj(q_true)``;
+    returns rad arrays (...): ``total = 2 acos|w|``, ``heading = 2 atan(|z| / |w|)``,
+    ``inclination = 2 acos(sqrt(w^2 + z^2))``.
+    """
+    qe = normalize(quat_multiply(q_est, quat_conjugate(q_true)))
+    w, z = np.abs(qe[..., 0]), np.abs(qe[..., 3])
+    return {
+        "total": 2.0 * np.arccos(np.clip(w, 0.0, 1.0)),
+        "heading": 2.0 * np.arctan2(z, w),
+        "inclination": 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0)),
+    }
+
+
+def error_angles_matrix(R_est: np.ndarray, R_true: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`error_angles` for rotation matrices (..., 3, 3)."""
+    return error_angles(matrix_to_quat(R_est), matrix_to_quat(R_true))
+
+
+def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """Project (w, x, y, z) -> scipy / rerun (x, y, z, w). Use only at those boundaries."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 1:], q[..., :1]], -1)
+
+
+def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """scipy / rerun (x, y, z, w) -> project (w, x, y, z)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:], q[..., :3]], -1)
+
+
+def to_scipy(R: np.ndarray):
+    """Rotation matrices (..., 3, 3) -> ``scipy.spatial.transform.Rotation`` (flattened batch)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.asarray(R).reshape(-1, 3, 3))
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation (polar decomposition via SVD) of (..., 3, 3) matrices."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    d = np.sign(np.linalg.det(U @ Vt))
+    U = U.copy()
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+def angular_velocity_from_rotations(R: np.ndarray, dt: float, frame: str = "body") -> np.ndarray:
+    """Angular velocity from a rotation sequence by central differences.
+
+    R: (T, ..., 3, 3) sensor-to-world; dt: s. ``frame="body"`` gives omega in the rotating frame
+    (what a gyroscope reads), ``"world"`` in the fixed frame. Returns (T, ..., 3) rad/s; the end
+    samples use one-sided differences.
+    """
+    R = np.asarray(R, dtype=float)
+    Rt = np.swapaxes(R, -1, -2)
+    if frame == "body":
+        d = log_so3(Rt[:-1] @ R[1:]) / dt  # omega at midpoints
+    elif frame == "world":
+        d = log_so3(R[1:] @ Rt[:-1]) / dt
+    else:
+        raise ValueError(f"frame must be 'body' or 'world', got {frame!r}")
+    out = np.empty(R.shape[:-1])
+    out[1:-1] = 0.5 * (d[1:] + d[:-1])
+    out[0] = d[0]
+    out[-1] = d[-1]
+    return out

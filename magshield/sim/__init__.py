@@ -1,0 +1,1 @@
+"""The simulator: humanoid, motion clips, magnetic scenes, sensor models, playback, synthesis."""

@@ -1,0 +1,73 @@
+import json
+
+import numpy as np
+import pytest
+
+from magshield.constants import IMU_NAMES
+from magshield.readings import Readings, ReadingsError
+from magshield.recording import SCHEMA_VERSION, Recording, RecordingError
+
+
+def _rec(T=5):
+    rng = np.random.default_rng(1)
+    return Recording(
+        t=np.arange(T) * 0.01, acc_S=rng.normal(size=(T, 6, 3)), gyr_S=rng.normal(size=(T, 6, 3)),
+        mag_S=rng.normal(size=(T, 6, 3)), earth_field_W=np.array([25e-6, 0, -43e-6]),
+        meta={"clip": "x", "seed": 3},
+        truth={"true_R_WS": np.broadcast_to(np.eye(3), (T, 6, 3, 3)).copy(),
+               "true_disturbed": np.zeros((T, 6), bool)},
+        extras={"custom": np.arange(3)},
+    )
+
+
+def test_roundtrip(tmp_path):
+    r = _rec()
+    p = r.save(tmp_path / "r.npz")
+    back = Recording.load(p)
+    assert back.schema == SCHEMA_VERSION and back.imu_names == IMU_NAMES
+    assert back.meta == {"clip": "x", "seed": 3}
+    np.testing.assert_array_equal(back.acc_S, r.acc_S)
+    np.testing.assert_array_equal(back.truth["true_R_WS"], r.truth["true_R_WS"])
+    np.testing.assert_array_equal(back.extras["custom"], [0, 1, 2])
+    assert "true_R_WS" not in back.raw().truth
+
+
+def test_errors_name_file_and_key(tmp_path):
+    r = _rec()
+    r.gyr_S = r.gyr_S[:, :5]
+    with pytest.raises(RecordingError, match="gyr_S"):
+        r.save(tmp_path / "bad.npz")
+    a = _rec().to_arrays()
+    a["mag_S"] = a["mag_S"][:-1]
+    np.savez(tmp_path / "short.npz", **a)
+    with pytest.raises(RecordingError, match=r"short\.npz.*mag_S"):
+        Recording.load(tmp_path / "short.npz")
+    a = _rec().to_arrays()
+    a["schema"] = np.array("magshield.recording/0")
+    np.savez(tmp_path / "old.npz", **a)
+    with pytest.raises(RecordingError, match="schema"):
+        Recording.load(tmp_path / "old.npz")
+    del a["acc_S"]
+    np.savez(tmp_path / "miss.npz", **a)
+    with pytest.raises(RecordingError, match="acc_S"):
+        Recording.load(tmp_path / "miss.npz")
+    (tmp_path / "junk.npz").write_text("not a zip")
+    with pytest.raises(RecordingError, match="junk.npz"):
+        Recording.load(tmp_path / "junk.npz")
+    with pytest.raises(RecordingError, match="needs the truth"):
+        _rec().save(tmp_path / "ok.npz") and Recording.load(tmp_path / "ok.npz", require_truth=True)
+
+
+def test_readings_roundtrip_and_errors(tmp_path):
+    T = 4
+    rd = Readings(t=np.arange(T) * 0.01, R_GS=np.broadcast_to(np.eye(3), (T, 6, 3, 3)),
+                  acc_G=np.zeros((T, 6, 3)), gyr_G=np.zeros((T, 6, 3)),
+                  mag_used=np.ones((T, 6), bool), method="eskf", params={"k": 1},
+                  extras={"weight": np.zeros(T)})
+    back = Readings.load(rd.save(tmp_path / "rd.npz"))
+    assert back.method == "eskf" and back.params == {"k": 1}
+    np.testing.assert_array_equal(back.extras["weight"], np.zeros(T))
+    rd.extras["weight"] = np.zeros(T + 1)
+    with pytest.raises(ReadingsError, match="weight"):
+        rd.save(tmp_path / "bad.npz")
+    assert json.loads(str(np.load(tmp_path / "rd.npz")["params"])) == {"k": 1}

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from magshield import rotations as rot
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+def test_exp_log_roundtrip_and_matches_scipy(rng):
+    rv = rng.normal(size=(5, 7, 3))
+    rv *= (np.pi * 0.99 / np.maximum(np.linalg.norm(rv, axis=-1, keepdims=True), np.pi))
+    R = rot.exp_so3(rv)
+    assert R.shape == (5, 7, 3, 3)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(rv.reshape(-1, 3)).as_matrix().reshape(R.shape), atol=1e-12)
+    np.testing.assert_allclose(rot.log_so3(R), rv, atol=1e-9)
+
+
+def test_small_angles_are_exact():
+    rv = np.array([[1e-9, -2e-9, 3e-10], [0.0, 0.0, 0.0]])
+    R = rot.exp_so3(rv)
+    np.testing.assert_allclose(R[1], np.eye(3))
+    np.testing.assert_allclose(rot.log_so3(R), rv, atol=1e-15)
+
+
+def test_quat_matrix_roundtrip_and_convention(rng):
+    q = rot.normalize(rng.normal(size=(100, 4)))
+    R = rot.quat_to_matrix(q)
+    q2 = rot.matrix_to_quat(R)
+    q = np.where(q[:, :1] < 0, -q, q)
+    np.testing.assert_allclose(q2, q, atol=1e-10)
+    # (w, x, y, z): scipy takes (x, y, z, w) through the named boundary functions only.
+    np.testing.assert_allclose(Rotation.from_quat(rot.quat_wxyz_to_xyzw(q)).as_matrix(), R, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_xyzw_to_wxyz(rot.quat_wxyz_to_xyzw(q)), q)
+
+
+def test_quat_multiply_matches_matrix_product(rng):
+    q1, q2 = rot.normalize(rng.normal(size=(2, 10, 4)))
+    np.testing.assert_allclose(
+        rot.quat_to_matrix(rot.quat_multiply(q1, q2)),
+        rot.quat_to_matrix(q1) @ rot.quat_to_matrix(q2), atol=1e-12)
+    ident = rot.quat_multiply(q1, rot.quat_conjugate(q1))
+    np.testing.assert_allclose(ident, np.tile([1.0, 0, 0, 0], (10, 1)), atol=1e-12)
+
+
+def test_slerp_midpoint_and_ends():
+    q0 = np.array([1.0, 0, 0, 0])
+    q1 = rot.rotvec_to_quat(np.array([0, 0, 1.2]))
+    np.testing.assert_allclose(rot.quat_slerp(q0, q1, 0.0), q0, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_slerp(q0, q1, 1.0), q1, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_to_rotvec(rot.quat_slerp(q0, q1, 0.25)), [0, 0, 0.3], atol=1e-12)
+    # short arc: -q1 is the same rotation
+    np.testing.assert_allclose(rot.quat_to_rotvec(rot.quat_slerp(q0, -q1, 0.5)), [0, 0, 0.6], atol=1e-12)
+
+
+def test_yaw_and_error_angles():
+    yaw = np.linspace(-3.0, 3.0, 13)
+    tilt = rot.exp_so3(np.array([0.3, -0.2, 0.0]))
+    R = rot.rot_z(yaw) @ tilt
+    # yaw of a pure z rotation; relative yaw against the tilted truth recovers the applied yaw
+    np.testing.assert_allclose(rot.yaw_of(rot.rot_z(yaw)), yaw, atol=1e-12)
+    np.testing.assert_allclose(rot.relative_yaw(R, np.broadcast_to(tilt, R.shape)), yaw, atol=1e-12)
+    e = rot.error_angles_matrix(R, np.broadcast_to(tilt, R.shape))
+    np.testing.assert_allclose(e["heading"], np.abs(yaw), atol=1e-9)
+    np.testing.assert_allclose(e["inclination"], 0.0, atol=1e-7)
+    # a pure tilt error has no heading part
+    e2 = rot.error_angles_matrix(rot.exp_so3(np.array([0.2, 0, 0])) @ tilt, tilt)
+    assert e2["heading"] < 1e-9 and abs(e2["inclination"] - 0.2) < 1e-9
+
+
+def test_angular_velocity_from_rotations():
+    dt, w = 0.01, np.array([0.3, -0.5, 1.1])
+    t = np.arange(200) * dt
+    R0 = rot.exp_so3(np.array([0.4, 0.1, -0.7]))
+    R = R0 @ rot.exp_so3(t[:, None] * w)           # constant body rate
+    np.testing.assert_allclose(rot.angular_velocity_from_rotations(R, dt, "body"), np.tile(w, (200, 1)), atol=1e-9)
+    np.testing.assert_allclose(rot.angular_velocity_from_rotations(R, dt, "world"), np.tile(R0 @ w, (200, 1)), atol=1e-9)
+
+
+def test_project_to_so3(rng):
+    R = rot.exp_so3(rng.normal(size=(4, 3)))
+    noisy = R + 1e-3 * rng.normal(size=R.shape)
+    P = rot.project_to_so3(noisy)
+    np.testing.assert_allclose(P @ np.swapaxes(P, -1, -2), np.broadcast_to(np.eye(3), P.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(P), 1.0)
+    assert np.max(np.abs(P - R)) < 5e-3
