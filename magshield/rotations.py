@@ -263,3 +263,14 @@ def angular_velocity_from_rotations(R: np.ndarray, dt: float, frame: str = "body
     out[0] = d[0]
     out[-1] = d[-1]
     return out
+
+
+def R_WG_from_earth_field(earth_field_W: np.ndarray) -> np.ndarray:
+    """Nominal rotation from the filter's global frame G to the world W.
+
+    G is z up with x along the horizontal part of the Earth field (magnetic north), so
+    ``R_WG = rot_z(atan2(E_y, E_x))``. earth_field_W: (..., 3) any unit -> (..., 3, 3).
+    Evaluation compares ``R_WG @ R_GS_est`` with the true ``R_WS``.
+    """
+    e = np.asarray(earth_field_W, dtype=float)
+    return rot_z(np.arctan2(e[..., 1], e[..., 0]))
