@@ -26,7 +26,9 @@ true_joint_p_W     (T, 24, 3)      true global joint positions in W, m
 
 Optional keys (validated when present): ``true_norm_ratio`` (T, 6), ``true_field_angle`` (T, 6)
 rad, ``true_heading_dev`` (T, 6) rad, ``true_disturbed`` (T, 6) bool, ``saturated`` (T, 6, 3)
-bool (per axis: acc, gyr, mag share the flag array ``saturated_acc``/``_gyr``/``_mag``).
+bool per axis as ``saturated_acc`` / ``saturated_gyr`` / ``saturated_mag`` (T, 6, 3), and the
+calibration a T-pose would give (raw side, the method may read it): ``calib_R_SB`` (6, 3, 3)
+nominal mounting bone -> sensor, ``calib_p_B`` (6, 3) nominal sensor position in its bone frame, m.
 Any other key is kept as an extra array and round-trips unchanged.
 """
 
@@ -71,6 +73,10 @@ OPTIONAL_KEYS: dict[str, tuple] = {
     "saturated_acc": ("T", NUM_IMUS, 3),
     "saturated_gyr": ("T", NUM_IMUS, 3),
     "saturated_mag": ("T", NUM_IMUS, 3),
+    # Calibration (raw side, what a T-pose calibration would give; the method may read these):
+    # nominal mounting bone->sensor, and nominal sensor position in its bone frame (m).
+    "calib_R_SB": (NUM_IMUS, 3, 3),
+    "calib_p_B": (NUM_IMUS, 3),
 }
 
 
