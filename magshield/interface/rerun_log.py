@@ -124,6 +124,50 @@ def _attr(obj: Any, *names: str, default: Any = None) -> Any:
     return default
 
 
+def _circle(n: int = 32) -> np.ndarray:
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    return np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], -1)
+
+
+def _log_source(stream: rr.RecordingStream, k: int, src: Any) -> None:
+    """One source under world/room/sources/NAME: its shape, and its dipole moment's direction."""
+    g = src.geometry() if hasattr(src, "geometry") else dict(vars(src))
+    kind = str(g.get("type", "point"))
+    label = str(g.get("label") or f"{kind}{k}")
+    ent = "world/room/sources/" + "".join(c if c.isalnum() or c in "_-" else "_" for c in label)
+    pos = np.asarray(g.get("position_m", (0.0, 0.0, 0.0)), dtype=float).reshape(3)
+    R_WL = np.asarray(g.get("R_WL", np.eye(3)), dtype=float)
+    q = [_xyzw(R_WL)]
+    color = [(200, 60, 60)]
+    if kind == "cuboid":
+        stream.log(ent, rr.Boxes3D(centers=[pos], half_sizes=[np.asarray(g["dimension_m"]) / 2],
+                                   quaternions=q, labels=[label], colors=color), static=True)
+    elif kind == "cylinder":
+        stream.log(ent, rr.Cylinders3D(lengths=[float(g["height_m"])],
+                                       radii=[float(g["diameter_m"]) / 2], centers=[pos],
+                                       quaternions=q, labels=[label], colors=color), static=True)
+    elif kind == "sphere":
+        r = float(g["diameter_m"]) / 2
+        stream.log(ent, rr.Ellipsoids3D(centers=[pos], half_sizes=[[r, r, r]], labels=[label],
+                                        colors=color), static=True)
+    elif kind == "loop":
+        ring = pos + (float(g["diameter_m"]) / 2) * _circle() @ R_WL.T
+        stream.log(ent, rr.LineStrips3D([ring], labels=[label], colors=color, radii=[0.01]),
+                   static=True)
+    elif kind == "wire":
+        v = np.asarray(g["vertices_m"], dtype=float)
+        stream.log(ent, rr.LineStrips3D([v], labels=[label], colors=color, radii=[0.01]),
+                   static=True)
+    else:  # dipole or anything else: a point of the object's physical radius
+        r = float(g.get("radius_m", 0.05))
+        stream.log(ent, rr.Points3D([pos], radii=[r], labels=[label], colors=color), static=True)
+    m = g.get("dipole_moment_Am2")
+    if m is not None and np.linalg.norm(m) > 0:
+        stream.log(f"{ent}/moment", rr.Arrows3D(vectors=[0.25 * normalize(np.asarray(m))],
+                                                origins=[pos], colors=[(255, 200, 0)]),
+                   static=True)
+
+
 def _log_scene(stream: rr.RecordingStream, scene: Any, p_W: np.ndarray | None) -> None:
     size = _attr(scene, "room_size_m")
     if size is not None:
@@ -133,27 +177,9 @@ def _log_scene(stream: rr.RecordingStream, scene: Any, p_W: np.ndarray | None) -
             stream.log("world/room", rr.Boxes3D(
                 centers=[[0.0, 0.0, size[2] / 2]], half_sizes=[size / 2],
                 colors=[(120, 120, 120)], fill_mode="line"), static=True)
-    for k, src in enumerate(_attr(scene, "sources", default=()) or ()):
-        name = str(_attr(src, "name", default=f"source{k}"))
-        kind = str(_attr(src, "kind", "type", "shape", default="point")).lower()
-        pos = np.asarray(_attr(src, "position_m", "position", "center", default=(0, 0, 0)),
-                         dtype=float).reshape(3)
-        dims = _attr(src, "dimension_m", "dimensions_m", "size_m", "dimension", "dimensions",
-                     "size")
-        ent = f"world/room/sources/{name}"
-        color = [(200, 60, 60)]
-        if kind in ("box", "cuboid") and dims is not None:
-            stream.log(ent, rr.Boxes3D(centers=[pos], half_sizes=[np.asarray(dims, float) / 2],
-                                       labels=[name], colors=color), static=True)
-        elif kind in ("cylinder", "disk", "coil", "loop") and dims is not None:
-            d = np.asarray(dims, dtype=float).reshape(-1)
-            radius = d[0] / 2 if d.size >= 2 else d[0]
-            length = d[1] if d.size >= 2 else 0.01
-            stream.log(ent, rr.Cylinders3D(lengths=[length], radii=[radius], centers=[pos],
-                                           labels=[name], colors=color), static=True)
-        else:
-            stream.log(ent, rr.Points3D([pos], radii=[0.05], labels=[name], colors=color),
-                       static=True)
+    sources = list(_attr(scene, "sources", default=()) or ())
+    for k, src in enumerate(sources):
+        _log_source(stream, k, src)
     field = getattr(scene, "field_W", None)
     if field is None or p_W is None:
         return
@@ -165,20 +191,16 @@ def _log_scene(stream: rr.RecordingStream, scene: Any, p_W: np.ndarray | None) -
     grid = np.stack(np.meshgrid(*[np.linspace(lo[i], hi[i], n[i]) for i in range(3)],
                                 indexing="ij"), -1).reshape(-1, 3)
     earth = np.asarray(_attr(scene, "earth_field_W", default=np.zeros(3)), dtype=float)
+    # Leave out grid points inside or right beside a source (the field is not defined there).
+    for src in sources:
+        if hasattr(src, "near_mask"):
+            grid = grid[~np.asarray(src.near_mask(grid, 0.03), dtype=bool).reshape(-1)]
+    if len(grid) == 0:
+        return
     try:
         B = np.asarray(field(grid), dtype=float)
-    except Exception:  # noqa: BLE001 - a grid point inside a magnet: drop points one by one
-        keep = []
-        for g in grid:
-            try:
-                field(g[None])
-                keep.append(g)
-            except Exception:  # noqa: BLE001
-                pass
-        if not keep:
-            return
-        grid = np.array(keep)
-        B = np.asarray(field(grid), dtype=float)
+    except Exception:  # noqa: BLE001 - a field that cannot be drawn must not stop the log
+        return
     e_mag = max(float(np.linalg.norm(earth)), 1e-12)
     dB = B - earth
     ratio = np.linalg.norm(dB, axis=-1) / e_mag
