@@ -1,0 +1,587 @@
+"""Magnetic field sources and the vectorised field model of a scene (SI: metres, tesla, A, A m^2).
+
+Six source types, each a frozen dataclass that knows its TOML keys, its dipole moment, its
+geometry (for drawing), which positions are too close to it, and its magpylib twin:
+
+========  ====================  ===========================================================
+type      magpylib class        size and strength keys (local frame L unless said otherwise)
+========  ====================  ===========================================================
+cuboid    ``magnet.Cuboid``     ``dimension_m`` (3,), ``polarization_T`` (3,)
+cylinder  ``magnet.Cylinder``   ``diameter_m``, ``height_m`` (axis local z), ``polarization_T``
+sphere    ``magnet.Sphere``     ``diameter_m``, ``polarization_T``
+dipole    ``misc.Dipole``       ``moment_Am2`` (3,) in W, ``radius_m`` (physical extent)
+loop      ``current.Circle``    ``diameter_m``, ``current_A`` (loop in the local xy plane)
+wire      ``current.Polyline``  ``vertices_m`` (n, 3) in W, ``current_A`` (flows v0 -> v1 ...)
+========  ====================  ===========================================================
+
+Orientation: shaped sources (cuboid, cylinder, sphere, loop) take
+``orientation_deg = [rx, ry, rz]``, extrinsic x-y-z Euler angles in degrees: the local frame L
+is rotated first about the world x axis by rx, then about world y by ry, then about world z by rz,
+so ``R_WL = Rz(rz) Ry(ry) Rx(rx)``
+(scipy's ``from_euler("xyz", ..., degrees=True)``). ``polarization_T`` and the loop normal (+z,
+counter-clockwise current positive) are given in L. Dipoles and wires are given in W directly.
+
+Dipole moment of each source (what its far field approaches): magnets ``m = J V / mu0`` with J the
+polarization (tesla) and V the volume; a loop ``m = I pi r^2 n``; a wire has none (an open wire is
+not a dipole; its field is checked against ``mu0 I / (2 pi r)`` instead).
+
+:class:`FieldModel` evaluates the total field of many sources at many positions in one vectorised
+pass: dipoles and spheres by the closed-form dipole formula (exact outside a sphere), wires by the
+closed-form Biot-Savart law of straight segments, and cuboids, cylinders and loops by their
+dipole moment far away (relative error about ``1.7 (R/r)^2`` of that source's own field, R the
+source's bounding radius, so below 0.5 % beyond the default ``far_field_ratio = 20``) and by
+magpylib's exact formulas near by. ``far_field_ratio = inf`` uses magpylib everywhere for the
+shaped sources (one ``magpylib.getB`` over a cached Collection).
+
+Positions inside a source or within ``min_distance_m`` (default 5 mm) of its surface, or of a wire,
+raise :class:`FieldError` naming the source; :meth:`FieldModel.field_with_mask` reports them as a
+mask instead (their field set to NaN, explicitly flagged).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..constants import MU0
+from ..rotations import exp_so3, matrix_to_quat, quat_wxyz_to_xyzw
+
+#: mu0 / (4 pi), T m / A.
+_K = MU0 / (4.0 * math.pi)
+#: Default clearance around every source below which the field is not evaluated, m.
+DEFAULT_MIN_DISTANCE_M = 0.005
+#: Default switch from the exact shaped-source formula to its dipole (in bounding radii).
+DEFAULT_FAR_FIELD_RATIO = 20.0
+#: Positions per block in the pairwise dipole and segment sums (bounds temporary memory).
+_BLOCK = 65536
+
+
+class FieldError(ValueError):
+    """A field was requested where it is not defined (inside / at a source); names the source."""
+
+
+def euler_xyz_deg_to_matrix(angles_deg: Sequence[float]) -> np.ndarray:
+    """Extrinsic x-y-z Euler angles (deg) -> ``R_WL = Rz Ry Rx`` (3, 3)."""
+    rx, ry, rz = np.radians(np.asarray(angles_deg, dtype=float))
+    return (
+        exp_so3(np.array([0.0, 0.0, rz]))
+        @ exp_so3(np.array([0.0, ry, 0.0]))
+        @ exp_so3(np.array([rx, 0.0, 0.0]))
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Closed-form fields
+# ------------------------------------------------------------------------------------------------
+def dipole_field(p_W: np.ndarray, pos_W: np.ndarray, moment_Am2: np.ndarray) -> np.ndarray:
+    """Summed field of point dipoles.
+
+    p_W: (N, 3) observer positions, m. pos_W: (M, 3) dipole positions, m. moment_Am2: (M, 3)
+    dipole moments in W, A m^2. Returns (N, 3) tesla:
+    ``B = mu0/(4 pi) * sum_j (3 r (m . r) / |r|^5 - m / |r|^3)``, r = p - pos_j.
+    The caller keeps observers away from the dipoles (see :class:`FieldModel`).
+    """
+    p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
+    pos_W = np.asarray(pos_W, dtype=float).reshape(-1, 3)
+    m = np.asarray(moment_Am2, dtype=float).reshape(-1, 3)
+    out = np.zeros_like(p_W)
+    if len(m) == 0:
+        return out
+    # Block so that the (block, M, 3) temporaries stay a few tens of MB.
+    step = max(1, _BLOCK * 8 // max(len(m), 1))
+    for s in range(0, len(p_W), step):
+        r = p_W[s : s + step, None, :] - pos_W[None, :, :]  # (n, M, 3)
+        r2 = np.einsum("nmk,nmk->nm", r, r)
+        inv_r3 = r2 ** -1.5
+        mr = np.einsum("nmk,mk->nm", r, m)
+        out[s : s + step] = _K * (
+            np.einsum("nm,nmk->nk", 3.0 * mr * inv_r3 / r2, r) - inv_r3 @ m
+        )
+    return out
+
+
+def single_dipole_field(p_W: np.ndarray, pos_W: np.ndarray, moment_Am2: np.ndarray) -> np.ndarray:
+    """Field of one dipole at (N, 3) positions (faster than :func:`dipole_field` for M = 1)."""
+    r = np.asarray(p_W, dtype=float).reshape(-1, 3) - np.asarray(pos_W, dtype=float)
+    m = np.asarray(moment_Am2, dtype=float)
+    r2 = np.einsum("nk,nk->n", r, r)
+    inv_r3 = r2 ** -1.5
+    mr = r @ m
+    return _K * ((3.0 * mr * inv_r3 / r2)[:, None] * r - inv_r3[:, None] * m)
+
+
+def wire_field(p_W: np.ndarray, vertices_m: np.ndarray, current_A: float) -> np.ndarray:
+    """Biot-Savart field of a polyline carrying ``current_A`` from vertex 0 towards the last.
+
+    p_W: (N, 3) m; vertices_m: (n, 3) m in W. Returns (N, 3) tesla. Per straight segment
+    from v0 to v1, with a = v0 - p, b = v1 - p:
+    ``B = mu0 I / (4 pi) * (a x b) (|a| + |b|) / (|a| |b| (|a| |b| + a . b))``
+    (the exact finite-segment law; an infinitely long wire gives ``mu0 I / (2 pi r)``).
+    """
+    p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
+    v = np.asarray(vertices_m, dtype=float).reshape(-1, 3)
+    out = np.zeros_like(p_W)
+    for v0, v1 in zip(v[:-1], v[1:], strict=True):
+        a = v0 - p_W
+        b = v1 - p_W
+        na = np.sqrt(np.einsum("nk,nk->n", a, a))
+        nb = np.sqrt(np.einsum("nk,nk->n", b, b))
+        denom = na * nb * (na * nb + np.einsum("nk,nk->n", a, b))
+        out += (_K * current_A * (na + nb) / denom)[:, None] * np.cross(a, b)
+    return out
+
+
+def _point_segment_distance(p: np.ndarray, v0: np.ndarray, v1: np.ndarray) -> np.ndarray:
+    d = v1 - v0
+    L2 = float(d @ d)
+    t = np.clip(((p - v0) @ d) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(p))
+    return np.linalg.norm(p - v0 - t[:, None] * d, axis=1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Sources
+# ------------------------------------------------------------------------------------------------
+def _vec(x: Any) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(x, dtype=float).reshape(-1))
+
+
+@dataclass(frozen=True)
+class Source:
+    """Base class. ``label`` names it in errors and plots; ``position_m`` (3,): centre in W, m."""
+
+    type: ClassVar[str] = ""
+    #: TOML keys: name -> expected length (0 = scalar float, -1 = list of 3-vectors, "str").
+    keys: ClassVar[dict[str, Any]] = {}
+    required: ClassVar[tuple[str, ...]] = ()
+    #: Keys that must be strictly positive.
+    positive: ClassVar[tuple[str, ...]] = ()
+
+    label: str = ""
+
+    # --- geometry ---------------------------------------------------------------------------
+    @property
+    def R_WL(self) -> np.ndarray:
+        """(3, 3) rotation from the source's local frame L to W."""
+        return euler_xyz_deg_to_matrix(getattr(self, "orientation_deg", (0.0, 0.0, 0.0)))
+
+    @property
+    def center_W(self) -> np.ndarray:
+        return np.asarray(self.position_m, dtype=float)
+
+    def dipole_moment_Am2(self) -> np.ndarray | None:
+        """(3,) dipole moment in W, A m^2 (what the far field approaches); None for a wire."""
+        raise NotImplementedError
+
+    def bounding_radius_m(self) -> float:
+        """Radius of the smallest centred sphere holding the source, m."""
+        raise NotImplementedError
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        """(N,) bool: positions (N, 3) inside the source or within ``margin_m`` of it."""
+        raise NotImplementedError
+
+    def to_magpylib(self) -> Any:
+        """The equivalent magpylib object (SI)."""
+        raise NotImplementedError
+
+    def geometry(self) -> dict[str, Any]:
+        """What a viewer needs to draw it: type, label, position_m, quaternion (w, x, y, z) of
+        R_WL, the size keys of its type, and its dipole moment (A m^2, or None)."""
+        m = self.dipole_moment_Am2()
+        out: dict[str, Any] = {
+            "type": self.type,
+            "label": self.label,
+            "position_m": self.center_W.copy(),
+            "R_WL": self.R_WL,
+            "quat_wxyz_WL": matrix_to_quat(self.R_WL),
+            "dipole_moment_Am2": None if m is None else np.asarray(m),
+        }
+        for k in self.keys:
+            if k.endswith("_m") and k != "position_m":
+                out[k] = np.asarray(getattr(self, k), dtype=float)
+        return out
+
+    def describe(self) -> str:
+        """One line: type, label, position and strength."""
+        m = self.dipole_moment_Am2()
+        strength = f"|m| = {np.linalg.norm(m):.3g} A m^2" if m is not None else ""
+        if hasattr(self, "current_A"):
+            strength = f"I = {self.current_A:g} A" + (f", {strength}" if strength else "")
+        pos = np.round(self.center_W, 3).tolist()
+        return f"{self.type:8s} {self.label or '(no label)'!s:32s} at {pos} m  {strength}"
+
+    def _orient(self, obj: Any) -> Any:
+        from scipy.spatial.transform import Rotation
+
+        obj.orientation = Rotation.from_quat(quat_wxyz_to_xyzw(matrix_to_quat(self.R_WL)))
+        return obj
+
+    def _to_local(self, p_W: np.ndarray) -> np.ndarray:
+        return (np.asarray(p_W, dtype=float) - self.center_W) @ self.R_WL  # rows: R_LW p
+
+
+@dataclass(frozen=True)
+class CuboidSource(Source):
+    """Uniformly polarised box magnet: ``dimension_m`` (3,) edges, ``polarization_T`` (3,) in L."""
+
+    type: ClassVar[str] = "cuboid"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "position_m": 3, "orientation_deg": 3, "dimension_m": 3,
+        "polarization_T": 3,
+    }
+    required: ClassVar[tuple[str, ...]] = ("position_m", "dimension_m", "polarization_T")
+    positive: ClassVar[tuple[str, ...]] = ("dimension_m",)
+
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    dimension_m: tuple[float, ...] = (0.01, 0.01, 0.01)
+    polarization_T: tuple[float, ...] = (0.0, 0.0, 1.0)
+    orientation_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def dipole_moment_Am2(self) -> np.ndarray:
+        V = float(np.prod(self.dimension_m))
+        return self.R_WL @ np.asarray(self.polarization_T) * V / MU0
+
+    def bounding_radius_m(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.dimension_m))
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        q = np.abs(self._to_local(p_W)) - 0.5 * np.asarray(self.dimension_m)
+        # Distance to the box (0 inside).
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) <= margin_m
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        obj = magpy.magnet.Cuboid(
+            dimension=self.dimension_m, polarization=self.polarization_T, position=self.position_m
+        )
+        return self._orient(obj)
+
+
+@dataclass(frozen=True)
+class CylinderSource(Source):
+    """Uniformly polarised cylinder magnet, axis along local z."""
+
+    type: ClassVar[str] = "cylinder"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "position_m": 3, "orientation_deg": 3, "diameter_m": 0, "height_m": 0,
+        "polarization_T": 3,
+    }
+    required: ClassVar[tuple[str, ...]] = ("position_m", "diameter_m", "height_m", "polarization_T")
+    positive: ClassVar[tuple[str, ...]] = ("diameter_m", "height_m")
+
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    diameter_m: float = 0.01
+    height_m: float = 0.01
+    polarization_T: tuple[float, ...] = (0.0, 0.0, 1.0)
+    orientation_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def dipole_moment_Am2(self) -> np.ndarray:
+        V = math.pi * (0.5 * self.diameter_m) ** 2 * self.height_m
+        return self.R_WL @ np.asarray(self.polarization_T) * V / MU0
+
+    def bounding_radius_m(self) -> float:
+        return math.hypot(0.5 * self.diameter_m, 0.5 * self.height_m)
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        q = self._to_local(p_W)
+        dr = np.maximum(np.hypot(q[..., 0], q[..., 1]) - 0.5 * self.diameter_m, 0.0)
+        dz = np.maximum(np.abs(q[..., 2]) - 0.5 * self.height_m, 0.0)
+        return np.hypot(dr, dz) <= margin_m
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        obj = magpy.magnet.Cylinder(
+            dimension=(self.diameter_m, self.height_m), polarization=self.polarization_T,
+            position=self.position_m,
+        )
+        return self._orient(obj)
+
+
+@dataclass(frozen=True)
+class SphereSource(Source):
+    """Uniformly polarised sphere: outside it, exactly a dipole of moment ``J V / mu0``."""
+
+    type: ClassVar[str] = "sphere"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "position_m": 3, "orientation_deg": 3, "diameter_m": 0,
+        "polarization_T": 3,
+    }
+    required: ClassVar[tuple[str, ...]] = ("position_m", "diameter_m", "polarization_T")
+    positive: ClassVar[tuple[str, ...]] = ("diameter_m",)
+
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    diameter_m: float = 0.01
+    polarization_T: tuple[float, ...] = (0.0, 0.0, 1.0)
+    orientation_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def dipole_moment_Am2(self) -> np.ndarray:
+        V = math.pi / 6.0 * self.diameter_m**3
+        return self.R_WL @ np.asarray(self.polarization_T) * V / MU0
+
+    def bounding_radius_m(self) -> float:
+        return 0.5 * self.diameter_m
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        d = np.linalg.norm(np.asarray(p_W) - self.center_W, axis=-1)
+        return d <= 0.5 * self.diameter_m + margin_m
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        obj = magpy.magnet.Sphere(
+            diameter=self.diameter_m, polarization=self.polarization_T, position=self.position_m
+        )
+        return self._orient(obj)
+
+
+@dataclass(frozen=True)
+class DipoleSource(Source):
+    """Point dipole (steel objects magnetised by the Earth field, small magnets far away).
+
+    ``moment_Am2`` (3,) in W; ``radius_m`` is the physical extent of the object it stands for:
+    closer than that (plus the margin) the field is not evaluated.
+    """
+
+    type: ClassVar[str] = "dipole"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "position_m": 3, "moment_Am2": 3, "radius_m": 0,
+    }
+    required: ClassVar[tuple[str, ...]] = ("position_m", "moment_Am2")
+    positive: ClassVar[tuple[str, ...]] = ("radius_m",)
+
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    moment_Am2: tuple[float, ...] = (0.0, 0.0, 1.0)
+    radius_m: float = 0.02
+
+    def dipole_moment_Am2(self) -> np.ndarray:
+        return np.asarray(self.moment_Am2, dtype=float)
+
+    def bounding_radius_m(self) -> float:
+        return self.radius_m
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        d = np.linalg.norm(np.asarray(p_W) - self.center_W, axis=-1)
+        return d <= self.radius_m + margin_m
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        return magpy.misc.Dipole(moment=self.moment_Am2, position=self.position_m)
+
+
+@dataclass(frozen=True)
+class LoopSource(Source):
+    """Circular current loop in the local xy plane; positive current circulates about local +z."""
+
+    type: ClassVar[str] = "loop"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "position_m": 3, "orientation_deg": 3, "diameter_m": 0, "current_A": 0,
+    }
+    required: ClassVar[tuple[str, ...]] = ("position_m", "diameter_m", "current_A")
+    positive: ClassVar[tuple[str, ...]] = ("diameter_m",)
+
+    position_m: tuple[float, ...] = (0.0, 0.0, 0.0)
+    diameter_m: float = 0.1
+    current_A: float = 1.0
+    orientation_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    def dipole_moment_Am2(self) -> np.ndarray:
+        return self.R_WL[:, 2] * self.current_A * math.pi * (0.5 * self.diameter_m) ** 2
+
+    def bounding_radius_m(self) -> float:
+        return 0.5 * self.diameter_m
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        q = self._to_local(p_W)
+        d = np.hypot(np.hypot(q[..., 0], q[..., 1]) - 0.5 * self.diameter_m, q[..., 2])
+        return d <= margin_m  # only the wire itself is singular
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        obj = magpy.current.Circle(
+            diameter=self.diameter_m, current=self.current_A, position=self.position_m
+        )
+        return self._orient(obj)
+
+
+@dataclass(frozen=True)
+class WireSource(Source):
+    """Polyline of straight wire segments in W carrying ``current_A`` from the first vertex on.
+
+    Close a circuit by repeating the first vertex at the end. ``radius_m`` is the conductor's
+    (cable's) radius: the field is not evaluated inside it.
+    """
+
+    type: ClassVar[str] = "wire"
+    keys: ClassVar[dict[str, Any]] = {
+        "label": "str", "vertices_m": -1, "current_A": 0, "radius_m": 0,
+    }
+    required: ClassVar[tuple[str, ...]] = ("vertices_m", "current_A")
+    positive: ClassVar[tuple[str, ...]] = ("radius_m",)
+
+    vertices_m: tuple[tuple[float, ...], ...] = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    current_A: float = 1.0
+    radius_m: float = 0.01
+
+    @property
+    def center_W(self) -> np.ndarray:
+        return np.asarray(self.vertices_m, dtype=float).mean(axis=0)
+
+    def dipole_moment_Am2(self) -> None:
+        return None
+
+    def bounding_radius_m(self) -> float:
+        v = np.asarray(self.vertices_m, dtype=float)
+        return float(np.max(np.linalg.norm(v - self.center_W, axis=1)))
+
+    def near_mask(self, p_W: np.ndarray, margin_m: float) -> np.ndarray:
+        p = np.asarray(p_W, dtype=float).reshape(-1, 3)
+        v = np.asarray(self.vertices_m, dtype=float)
+        d = np.full(len(p), np.inf)
+        for v0, v1 in zip(v[:-1], v[1:], strict=True):
+            d = np.minimum(d, _point_segment_distance(p, v0, v1))
+        return (d <= self.radius_m + margin_m).reshape(np.shape(p_W)[:-1])
+
+    def to_magpylib(self) -> Any:
+        import magpylib as magpy
+
+        return magpy.current.Polyline(vertices=np.asarray(self.vertices_m), current=self.current_A)
+
+    def geometry(self) -> dict[str, Any]:
+        out = super().geometry()
+        out["vertices_m"] = np.asarray(self.vertices_m, dtype=float)
+        return out
+
+
+#: type name -> source class.
+SOURCE_TYPES: dict[str, type[Source]] = {
+    c.type: c
+    for c in (CuboidSource, CylinderSource, SphereSource, DipoleSource, LoopSource, WireSource)
+}
+
+
+# ------------------------------------------------------------------------------------------------
+# The field model
+# ------------------------------------------------------------------------------------------------
+class FieldModel:
+    """Total field (Earth + sources) at many positions; build once per scene and reuse.
+
+    sources: the sources (generators already expanded). earth_field_W: (3,) tesla, uniform.
+    far_field_ratio: shaped sources (cuboid, cylinder, loop) use their dipole moment beyond this
+    many bounding radii (``inf``: magpylib everywhere). min_distance_m: clearance around every
+    source below which the field is refused.
+    """
+
+    def __init__(
+        self,
+        sources: Sequence[Source],
+        earth_field_W: np.ndarray,
+        *,
+        far_field_ratio: float = DEFAULT_FAR_FIELD_RATIO,
+        min_distance_m: float = DEFAULT_MIN_DISTANCE_M,
+    ) -> None:
+        self.sources = tuple(sources)
+        self.earth_field_W = np.asarray(earth_field_W, dtype=float).reshape(3)
+        self.far_field_ratio = float(far_field_ratio)
+        self.min_distance_m = float(min_distance_m)
+        dip = [s for s in self.sources if isinstance(s, (DipoleSource, SphereSource))]
+        self._dip_pos = np.array([s.center_W for s in dip]).reshape(-1, 3)
+        self._dip_m = np.array([s.dipole_moment_Am2() for s in dip]).reshape(-1, 3)
+        self._wires = [s for s in self.sources if isinstance(s, WireSource)]
+        self._shaped = [
+            s for s in self.sources if isinstance(s, (CuboidSource, CylinderSource, LoopSource))
+        ]
+        self._shaped_magpy = [s.to_magpylib() for s in self._shaped]
+        self._collection = None
+        if self._shaped_magpy and not math.isfinite(self.far_field_ratio):
+            import magpylib as magpy
+
+            self._collection = magpy.Collection(*self._shaped_magpy)
+
+    # ----------------------------------------------------------------------------------------
+    def near_mask(self, p_W: np.ndarray) -> tuple[np.ndarray, list[int]]:
+        """(N,) bool: positions (N, 3) too close to any source; and the offending source indices."""
+        p = np.asarray(p_W, dtype=float).reshape(-1, 3)
+        mask = np.zeros(len(p), dtype=bool)
+        hit: list[int] = []
+        for i, s in enumerate(self.sources):
+            if isinstance(s, WireSource):
+                cand = np.ones(len(p), dtype=bool)
+            else:  # cheap sphere test first; the exact test only on candidates
+                r = s.bounding_radius_m() + self.min_distance_m
+                cand = np.einsum("nk,nk->n", p - s.center_W, p - s.center_W) <= r * r
+            if not cand.any():
+                continue
+            m = np.zeros(len(p), dtype=bool)
+            m[cand] = s.near_mask(p[cand], self.min_distance_m)
+            if m.any():
+                hit.append(i)
+                mask |= m
+        return mask, hit
+
+    def sources_field(self, p: np.ndarray) -> np.ndarray:
+        """Field of the sources only (no Earth) at (N, 3) positions, tesla; no clearance check."""
+        B = np.zeros_like(p)
+        if len(self._dip_m):
+            if len(self._dip_m) == 1:
+                B += single_dipole_field(p, self._dip_pos[0], self._dip_m[0])
+            else:
+                B += dipole_field(p, self._dip_pos, self._dip_m)
+        for w in self._wires:
+            B += wire_field(p, w.vertices_m, w.current_A)
+        if self._collection is not None:
+            import magpylib as magpy
+
+            B += np.asarray(magpy.getB(self._collection, p, sumup=True)).reshape(-1, 3)
+        elif self._shaped:
+            for s, obj in zip(self._shaped, self._shaped_magpy, strict=True):
+                c, m = s.center_W, s.dipole_moment_Am2()
+                d2 = np.einsum("nk,nk->n", p - c, p - c)
+                near = d2 < (self.far_field_ratio * s.bounding_radius_m()) ** 2
+                far = ~near
+                if far.any():
+                    B[far] += single_dipole_field(p[far], c, m)
+                if near.any():
+                    B[near] += np.asarray(obj.getB(p[near])).reshape(-1, 3)
+        return B
+
+    def field(self, p_W: np.ndarray) -> np.ndarray:
+        """Total field B_W (..., 3) T at positions p_W (..., 3) m; FieldError near a source."""
+        p_W = np.asarray(p_W, dtype=float)
+        if p_W.shape[-1:] != (3,):
+            raise FieldError(f"positions must have shape (..., 3), got {p_W.shape}")
+        p = p_W.reshape(-1, 3)
+        if not np.all(np.isfinite(p)):
+            raise FieldError("positions contain NaN or inf")
+        mask, hit = self.near_mask(p)
+        if mask.any():
+            first = int(np.flatnonzero(mask)[0])
+            names = ", ".join(_name(i, self.sources[i]) for i in hit)
+            raise FieldError(
+                f"{int(mask.sum())} of {len(p)} position(s) lie inside or within "
+                f"{self.min_distance_m * 1e3:g} mm of source(s) {names}; first at index {first}, "
+                f"p = {p[first].round(4).tolist()} m (use field_with_mask to get a mask instead)"
+            )
+        B = self.sources_field(p) + self.earth_field_W
+        return B.reshape(p_W.shape)
+
+    def field_with_mask(self, p_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B_W (..., 3) tesla, near (...,) bool): NaN where ``near`` (too close to a source)."""
+        p_W = np.asarray(p_W, dtype=float)
+        p = p_W.reshape(-1, 3)
+        mask, _ = self.near_mask(p)
+        B = np.full_like(p, np.nan)
+        ok = ~mask
+        B[ok] = self.sources_field(p[ok]) + self.earth_field_W
+        return B.reshape(p_W.shape), mask.reshape(p_W.shape[:-1])
+
+
+def _name(i: int, s: Source) -> str:
+    return f"#{i} {s.type} {s.label!r}" if s.label else f"#{i} {s.type}"
