@@ -1,0 +1,228 @@
+"""Running the yaw corrector: batch (torch, whole sequences) and streaming (batch 1, per frame).
+
+- :class:`YawCorrector` wraps a loaded network. ``predict(features)`` runs whole sequences
+  ``(T, 63)`` or ``(B, T, 63)`` through torch (``precision="bfloat16"`` uses CPU autocast, several
+  times faster on CPUs with AMX / AVX-512 BF16, ~1e-3 rad from float32).
+- ``YawCorrector.stream()`` gives a :class:`CorrectorStream` whose ``step(feature)`` takes one frame
+  and carries the LSTM state. It runs the same float32 weights in numpy (one fused matrix-vector
+  product per LSTM layer), which at batch 1 is faster than a torch call per frame; it agrees
+  with ``predict`` to float32 round-off (tested).
+- :class:`StreamingCorrector` is the whole correction stage for live use: features, network,
+  weight and the rotation of the leaves, one frame at a time.
+- :func:`correct_readings` is the batch version on a :class:`~magshield.readings.Readings`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ...constants import NUM_LEAVES
+from ...readings import Readings
+from .features import NUM_FEATURES, bone_orientations, corrector_features
+from .model import CheckpointError, YawCorrectorNet, load_checkpoint
+from .weight import any_disturbed, apply_yaw_correction, corrector_weight, weight_step
+
+_PRECISIONS = ("float32", "bfloat16")
+
+
+class YawCorrector:
+    """A trained corrector network ready to predict leaf-minus-root yaw errors."""
+
+    def __init__(self, net: YawCorrectorNet, payload: dict[str, Any] | None = None) -> None:
+        self.net = net.eval()
+        self.payload = payload or {}
+        self.config = net.config
+
+    @classmethod
+    def load(cls, path: str | os.PathLike | None = None) -> YawCorrector:
+        """Load a checkpoint (default: the shipped ``magshield/weights/yaw_corrector.pt``)."""
+        net, payload = load_checkpoint(path)
+        return cls(net, payload)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return dict(self.payload.get("metrics", {}))
+
+    def predict(self, features: np.ndarray, precision: str = "float32",
+                batch_size: int = 1024) -> np.ndarray:
+        """Predicted ``Delta`` for whole sequences, each starting from a zero LSTM state.
+
+        features: (T, 63) or (B, T, 63). Returns (T, 5) or (B, T, 5) rad.
+        """
+        if precision not in _PRECISIONS:
+            raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
+        x = np.asarray(features, dtype=np.float32)
+        single = x.ndim == 2
+        if single:
+            x = x[None]
+        if x.ndim != 3 or x.shape[-1] != NUM_FEATURES:
+            raise ValueError(f"features have shape {np.shape(features)}, expected (..., T, 63)")
+        out = np.empty(x.shape[:2] + (NUM_LEAVES,), dtype=np.float64)
+        with torch.inference_mode(), torch.autocast(
+            "cpu", dtype=torch.bfloat16, enabled=(precision == "bfloat16")
+        ):
+            for a in range(0, x.shape[0], batch_size):
+                cs, _ = self.net(torch.from_numpy(x[a : a + batch_size]))
+                cs = cs.float().numpy()
+                out[a : a + batch_size] = np.arctan2(cs[..., 1], cs[..., 0])
+        return out[0] if single else out
+
+    def stream(self) -> CorrectorStream:
+        """A fresh per-frame predictor (zero LSTM state)."""
+        return CorrectorStream(self.net)
+
+
+class CorrectorStream:
+    """Per-frame inference with the LSTM state carried between calls (numpy, float32)."""
+
+    def __init__(self, net: YawCorrectorNet) -> None:
+        sd = {k: v.detach().cpu().float().numpy() for k, v in net.state_dict().items()}
+        c = net.config
+        self._H = c.hidden
+        # Fold the normalisation into the input layer: W (x - m) / s + b.
+        inv_std = 1.0 / sd["feature_std"]
+        self._W_in = np.ascontiguousarray((sd["inp.weight"] * inv_std).T)  # (63, H)
+        self._b_in = sd["inp.bias"] - self._W_in.T @ sd["feature_mean"]
+        # Per layer: gates = [z, h] @ W + b with W = [W_ih; W_hh]^T, torch gate order i, f, g, o.
+        self._layers = []
+        for layer in range(c.num_layers):
+            W = np.concatenate(
+                [sd[f"lstm.weight_ih_l{layer}"], sd[f"lstm.weight_hh_l{layer}"]], axis=1
+            )
+            b = sd[f"lstm.bias_ih_l{layer}"] + sd[f"lstm.bias_hh_l{layer}"]
+            self._layers.append((np.ascontiguousarray(W.T), b.astype(np.float32)))
+        self._W_out = np.ascontiguousarray(sd["head.weight"].T)  # (H, 10)
+        self._b_out = sd["head.bias"]
+        self._zh = np.zeros(2 * self._H, dtype=np.float32)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past: zero LSTM state."""
+        n = len(self._layers)
+        self._h = [np.zeros(self._H, dtype=np.float32) for _ in range(n)]
+        self._c = [np.zeros(self._H, dtype=np.float32) for _ in range(n)]
+
+    def step(self, feature: np.ndarray) -> np.ndarray:
+        """One frame: feature (63,) -> Delta (5,) rad."""
+        H = self._H
+        z = np.maximum(np.asarray(feature, dtype=np.float32) @ self._W_in + self._b_in, 0.0)
+        zh = self._zh
+        for k, (W, b) in enumerate(self._layers):
+            zh[:H] = z
+            zh[H:] = self._h[k]
+            g = zh @ W + b
+            sig = 1.0 / (1.0 + np.exp(-g[: 2 * H]))  # input and forget gates
+            o = 1.0 / (1.0 + np.exp(-g[3 * H :]))
+            c = sig[H:] * self._c[k] + sig[:H] * np.tanh(g[2 * H : 3 * H])
+            self._c[k] = c
+            z = self._h[k] = (o * np.tanh(c)).astype(np.float32, copy=False)
+        cs = (z @ self._W_out + self._b_out).reshape(-1, 2)
+        return np.arctan2(cs[:, 1], cs[:, 0]).astype(np.float64)
+
+
+@dataclass
+class CorrectorParams:
+    """Parameters of the correction stage (paper defaults)."""
+
+    #: Weight change per frame at 100 Hz (scaled by 100 / rate_hz).
+    step_100hz: float = 0.05
+    #: Checkpoint path; None = the shipped weights.
+    weights: str | None = None
+    #: "float32" or "bfloat16" (batch inference only).
+    precision: str = "float32"
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> CorrectorParams:
+        d = dict(d or {})
+        known = {"step_100hz", "weights", "precision"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown corrector parameter(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+
+class StreamingCorrector:
+    """The correction stage one frame at a time (live use): features, LSTM, weight, rotation.
+
+    R_SB: (6, 3, 3) calibration bone -> sensor, used when the network was trained on bone frames.
+    """
+
+    def __init__(self, corrector: YawCorrector, rate_hz: float, R_SB: np.ndarray | None = None,
+                 step_100hz: float = 0.05) -> None:
+        self.corrector = corrector
+        self.stream = corrector.stream()
+        self.step_size = weight_step(rate_hz, step_100hz)
+        self.R_SB = R_SB if corrector.config.orientation_frame == "bone" else None
+        self.w = 0.0
+
+    def step(self, R_GS: np.ndarray, acc_G: np.ndarray, gyr_G: np.ndarray, disturbed: bool
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """One frame. R_GS (6, 3, 3), acc_G (6, 3) m/s^2, gyr_G (6, 3) rad/s in G; disturbed:
+        any IMU flagged. Returns corrected (R_GS, acc_G, gyr_G), Delta (5,) rad and the weight."""
+        R_GB = bone_orientations(R_GS, self.R_SB)
+        delta = self.stream.step(corrector_features(R_GB, acc_G))
+        self.w = float(np.clip(self.w + (self.step_size if disturbed else -self.step_size), 0, 1))
+        R, a, g, _ = apply_yaw_correction(
+            R_GS[None], acc_G[None], gyr_G[None], delta[None], np.array([self.w])
+        )
+        return R[0], a[0], g[0], delta, self.w
+
+
+def correct_readings(
+    readings: Readings, corrector: YawCorrector, rate_hz: float,
+    R_SB: np.ndarray | None = None, params: CorrectorParams | None = None,
+    method_name: str = "magshield",
+) -> Readings:
+    """Apply the corrector to a detector+filter :class:`Readings` (batch).
+
+    R_SB: (6, 3, 3) calibration (``Recording.extras["calib_R_SB"]``) for bone-frame features; if
+    the network wants bone frames and none is given, sensor frames are used (noted in params).
+    The result carries ``yaw_correction`` (T, 5) = ``w * Delta`` applied to the leaves (rad),
+    ``delta`` (T, 5) the raw prediction, and ``weight`` (T,).
+    """
+    params = params or CorrectorParams()
+    frame = corrector.config.orientation_frame
+    used_R_SB = R_SB if frame == "bone" else None
+    R_GB_in = readings.extras.get("R_GB")
+    if used_R_SB is not None:
+        R_GB = bone_orientations(readings.R_GS, used_R_SB)
+    elif frame == "bone" and R_GB_in is not None:
+        R_GB = np.asarray(R_GB_in, float)
+    else:
+        R_GB = np.asarray(readings.R_GS, float)
+    feats = corrector_features(R_GB, readings.acc_G)
+    delta = corrector.predict(feats, precision=params.precision)
+    disturbed = any_disturbed(readings.mag_used)
+    w = corrector_weight(disturbed, weight_step(rate_hz, params.step_100hz))
+    R_GS, acc_G, gyr_G, R_GB_out = apply_yaw_correction(
+        readings.R_GS, readings.acc_G, readings.gyr_G, delta, w,
+        R_GB=np.asarray(R_GB_in, float) if R_GB_in is not None else None,
+    )
+    extras = dict(readings.extras)
+    if R_GB_out is not None:
+        extras["R_GB"] = R_GB_out
+    extras["yaw_correction"] = w[:, None] * delta
+    extras["delta"] = delta
+    extras["weight"] = w
+    out_params = dict(readings.params)
+    out_params["corrector"] = {
+        "step_100hz": params.step_100hz, "weights": params.weights or "shipped",
+        "precision": params.precision,
+        "features_frame": "bone" if (used_R_SB is not None or
+                                     (frame == "bone" and R_GB_in is not None)) else "sensor",
+    }
+    return Readings(
+        t=readings.t, R_GS=R_GS, acc_G=acc_G, gyr_G=gyr_G, mag_used=readings.mag_used,
+        method=method_name, params=out_params, extras=extras,
+    )
+
+
+__all__ = [
+    "CheckpointError", "CorrectorParams", "CorrectorStream", "StreamingCorrector",
+    "YawCorrector", "correct_readings",
+]

@@ -1,0 +1,190 @@
+"""YawCorrector network and its checkpoint file (paper section 4.2.1 and implementation details).
+
+Network (as in the paper and its official release): Linear 63 -> 256 + ReLU, LSTM 256 x 2 layers
+(dropout 0.4 between layers while training), Linear 256 -> 10 = (cos, sin) per leaf; the angle
+is ``atan2(sin, cos)``. Inputs are normalised inside the network by the training set's feature
+mean and standard deviation, stored as buffers (so they travel with the weights).
+
+Loss (documented choice): mean squared error between the predicted (cos, sin) and
+``(cos Delta, sin Delta)``. Unlike an L2 on the angle (the paper's equation) it has no jump at
++-pi, and near the target it equals the angle L2 up to a factor (|e^{ia} - e^{ib}|^2 ~ (a-b)^2).
+
+Checkpoint (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
+``schema`` (:data:`CHECKPOINT_SCHEMA`), ``config`` (:class:`CorrectorConfig` as a dict),
+``state_dict`` (weights and the normalisation buffers), ``feature_mean`` / ``feature_std`` (63,)
+(also as plain lists, for reading without torch), ``metrics`` (training and validation figures),
+``training`` (command, seeds, data manifest).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ...constants import NUM_LEAVES
+from .features import NUM_FEATURES
+
+CHECKPOINT_SCHEMA = "magshield.yaw_corrector/1"
+#: Where the shipped weights live inside the package.
+DEFAULT_WEIGHTS_PATH = Path(__file__).resolve().parents[2] / "weights" / "yaw_corrector.pt"
+#: How to make the shipped weights (named in every "missing weights" message).
+MAKE_WEIGHTS_COMMAND = "bash bench/make_weights.sh  (synth + train with fixed seeds)"
+
+
+class CheckpointError(ValueError):
+    """A corrector checkpoint is missing, unreadable or does not fit; the message names the file."""
+
+
+@dataclass
+class CorrectorConfig:
+    """Shape of the network (paper defaults) and what its inputs mean."""
+
+    num_features: int = NUM_FEATURES
+    hidden: int = 256
+    num_layers: int = 2
+    dropout: float = 0.4
+    num_leaves: int = NUM_LEAVES
+    #: "bone" (R_GB = R_GS @ calib_R_SB) or "sensor" (R_GS): which orientations the features use.
+    orientation_frame: str = "bone"
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> CorrectorConfig:
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown corrector config key(s) {unknown}; known: {sorted(known)}")
+        cfg = cls(**d)
+        if cfg.orientation_frame not in ("bone", "sensor"):
+            raise ValueError(
+                f"orientation_frame must be 'bone' or 'sensor', got {cfg.orientation_frame!r}"
+            )
+        return cfg
+
+
+class YawCorrectorNet(nn.Module):
+    """Linear + ReLU, 2-layer LSTM, linear (cos, sin) head.
+
+    forward(x: (B, T, 63) float features, state=None) -> (cs: (B, T, 5, 2), state) where
+    cs[..., 0] ~ cos Delta, cs[..., 1] ~ sin Delta and state is the LSTM's (h, c).
+    """
+
+    def __init__(self, config: CorrectorConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or CorrectorConfig()
+        c = self.config
+        self.register_buffer("feature_mean", torch.zeros(c.num_features))
+        self.register_buffer("feature_std", torch.ones(c.num_features))
+        self.inp = nn.Linear(c.num_features, c.hidden)
+        self.lstm = nn.LSTM(
+            c.hidden, c.hidden, c.num_layers, batch_first=True,
+            dropout=c.dropout if c.num_layers > 1 else 0.0,
+        )
+        self.head = nn.Linear(c.hidden, 2 * c.num_leaves)
+
+    def set_normalisation(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Feature mean / std (63,) from the training set (std floored to avoid blow-ups)."""
+        self.feature_mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float32))
+        self.feature_std.copy_(torch.as_tensor(np.asarray(std), dtype=torch.float32))
+
+    def forward(
+        self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        x = (x - self.feature_mean) / self.feature_std
+        z = torch.relu(self.inp(x))
+        z, state = self.lstm(z, state)
+        out = self.head(z)
+        return out.unflatten(-1, (self.config.num_leaves, 2)), state
+
+
+def angles_from_cs(cs: torch.Tensor | np.ndarray) -> np.ndarray:
+    """(..., 2) (cos, sin) -> (...) angle, rad, by atan2."""
+    cs = cs.detach().float().cpu().numpy() if isinstance(cs, torch.Tensor) else np.asarray(cs)
+    return np.arctan2(cs[..., 1], cs[..., 0])
+
+
+def cs_loss(cs: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """MSE between predicted (cos, sin) (..., 5, 2) and the target angles' (..., 5)."""
+    target = torch.stack([torch.cos(delta), torch.sin(delta)], dim=-1)
+    return torch.mean((cs.float() - target) ** 2)
+
+
+def save_checkpoint(
+    path: str | os.PathLike, net: YawCorrectorNet, metrics: dict[str, Any] | None = None,
+    training: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "schema": CHECKPOINT_SCHEMA,
+        "config": asdict(net.config),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        "feature_mean": net.feature_mean.tolist(),
+        "feature_std": net.feature_std.tolist(),
+        "metrics": metrics or {},
+        "training": training or {},
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike | None = None) -> tuple[YawCorrectorNet, dict]:
+    """Read a checkpoint (default: the shipped weights) -> (net in eval mode, payload dict).
+
+    Raises :class:`CheckpointError` naming the file when it is missing (and which command makes
+    it), unreadable, of another schema version, or when its weights do not fit the config.
+    """
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS_PATH
+    if not path.exists():
+        raise CheckpointError(
+            f"{path}: no yaw-corrector weights; make them with: {MAKE_WEIGHTS_COMMAND}"
+        )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a bad file
+        raise CheckpointError(f"{path}: not a readable corrector checkpoint ({e})") from None
+    if not isinstance(payload, dict) or "schema" not in payload:
+        raise CheckpointError(f"{path}: not a corrector checkpoint (no 'schema' key)")
+    if payload["schema"] != CHECKPOINT_SCHEMA:
+        raise CheckpointError(
+            f"{path}: checkpoint schema is {payload['schema']!r}, this version reads "
+            f"{CHECKPOINT_SCHEMA!r}; retrain with: {MAKE_WEIGHTS_COMMAND}"
+        )
+    try:
+        config = CorrectorConfig.from_dict(payload.get("config"))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad 'config': {e}") from None
+    if config.num_features != NUM_FEATURES or config.num_leaves != NUM_LEAVES:
+        raise CheckpointError(
+            f"{path}: network takes {config.num_features} features / {config.num_leaves} leaves, "
+            f"this version makes {NUM_FEATURES} / {NUM_LEAVES}"
+        )
+    net = YawCorrectorNet(config)
+    state = payload.get("state_dict")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: missing 'state_dict'")
+    expected = net.state_dict()
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    if missing or extra:
+        raise CheckpointError(
+            f"{path}: state_dict keys do not fit: missing {missing}, extra {extra}"
+        )
+    for k, v in expected.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise CheckpointError(
+                f"{path}: weight {k!r} has shape {tuple(state[k].shape)}, the config "
+                f"{asdict(config)} needs {tuple(v.shape)}"
+            )
+    net.load_state_dict(state)
+    net.eval()
+    return net, payload
