@@ -256,7 +256,7 @@ def train(
         torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
         opt.step()
         sched.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         elapsed = time.perf_counter() - t0
         over = cfg.max_minutes is not None and elapsed > 60.0 * cfg.max_minutes
         if step % cfg.eval_every == 0 or step == cfg.steps or over:
