@@ -1,0 +1,288 @@
+"""Suite output: results.csv / results.json (one row per scenario x method), report.md, PNG plots.
+
+The markdown report has: a summary per method (mean over scenarios), heading RMSE per scene and
+method, one table per scenario, per-IMU heading RMSE, what was skipped and why, the heading error
+over time per method (one PNG per scenario, one panel per IMU, disturbed time shaded) and the
+distribution of per-frame heading errors per scene (box plots).
+
+Example::
+
+    from magshield.eval.report import write_outputs, format_table
+    paths = write_outputs(result, "out/paper")      # result: magshield.eval.suite.SuiteResult
+    print(format_table(result.rows, ["scenario", "method", "heading_rmse_deg"]))
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..constants import IMU_NAMES
+
+#: Summary columns and their short headers (angles in degrees, times in seconds).
+COLUMNS: dict[str, str] = {
+    "heading_rmse_deg": "heading RMSE",
+    "heading_rmse_dist_deg": "heading RMSE dist.",
+    "heading_rmse_undist_deg": "heading RMSE undist.",
+    "heading_max_deg": "heading max",
+    "inclination_rmse_deg": "incl. RMSE",
+    "leaf_root_yaw_mae_deg": "leaf-root yaw MAE",
+    "bone_total_mean_deg": "bone error",
+    "detector_precision": "det. precision",
+    "detector_recall": "det. recall",
+    "detector_latency_s": "det. latency s",
+    "recovery_mean_s": "recovery s",
+}
+_ID_COLS = ("scenario", "name", "scene", "clip", "sensor", "seed", "duration_s", "transforms",
+            "method", "status")
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float | np.floating):
+        return "-" if not math.isfinite(float(v)) else f"{float(v):.{digits}f}"
+    return str(v)
+
+
+def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str],
+                 headers: Sequence[str] | None = None, markdown: bool = True) -> str:
+    """A table of ``rows`` (dicts) over ``columns``; markdown pipes or aligned plain text."""
+    headers = list(headers or [COLUMNS.get(c, c) for c in columns])
+    body = [[_fmt(r.get(c)) for c in columns] for r in rows]
+    if markdown:
+        lines = ["| " + " | ".join(headers) + " |",
+                 "|" + "|".join("---" if i == 0 else "---:" for i in range(len(headers))) + "|"]
+        lines += ["| " + " | ".join(b) + " |" for b in body]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
+              for i, h in enumerate(headers)]
+    fmt = lambda cells: "  ".join(  # noqa: E731
+        c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths,
+                                                                            strict=True)))
+    return "\n".join([fmt(headers), fmt(["-" * w for w in widths]), *(fmt(b) for b in body)])
+
+
+def mean_by(rows: Sequence[dict[str, Any]], keys: Sequence[str], columns: Sequence[str]
+            ) -> list[dict[str, Any]]:
+    """Group ok rows by ``keys``, average ``columns`` (NaNs ignored); first-seen order."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r.get("status") == "ok":
+            groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    out = []
+    for gk, rs in groups.items():
+        d: dict[str, Any] = dict(zip(keys, gk, strict=True))
+        d["n"] = len(rs)
+        for c in columns:
+            vals = np.array([float(r.get(c, np.nan)) for r in rs], dtype=float)
+            d[c] = float(np.nanmean(vals)) if np.any(np.isfinite(vals)) else float("nan")
+        out.append(d)
+    return out
+
+
+# ---- files ------------------------------------------------------------------------------------
+
+
+def write_rows(rows: Sequence[dict[str, Any]], out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """results.csv and results.json: one row per (scenario, method), all metrics."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    keys: list[str] = [k for k in _ID_COLS if any(k in r for r in rows)]
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    csv_path = out / "results.csv"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, restval="")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
+                        for k, v in r.items()})
+    json_path = out / "results.json"
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+              for k, v in r.items()} for r in rows]
+    json_path.write_text(json.dumps(clean, indent=1))
+    return csv_path, json_path
+
+
+def _load_series(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def plot_heading_over_time(series: dict[str, dict[str, np.ndarray]], title: str,
+                           path: str | os.PathLike, colors: dict[str, Any] | None = None) -> Path:
+    """One panel per IMU: each method's heading error (deg) over time, disturbed time shaded.
+
+    series: method -> {"t": (T,), "heading_deg": (T, 6), "true_disturbed": (T, 6)}.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..interface.rerun_log import method_color
+
+    fig, axes = plt.subplots(len(IMU_NAMES), 1, figsize=(10, 1.6 * len(IMU_NAMES) + 0.8),
+                             sharex=True)
+    first = next(iter(series.values()))
+    t = first["t"]
+    for i, (ax, imu) in enumerate(zip(axes, IMU_NAMES, strict=True)):
+        d = first["true_disturbed"][:, i]
+        if d.any():
+            ax.fill_between(t, 0, 1, where=d, transform=ax.get_xaxis_transform(),
+                            color="0.85", step="mid", label="disturbed (truth)")
+        for m, s in series.items():
+            c = (colors or {}).get(m) or tuple(x / 255 for x in method_color(m))
+            ax.plot(s["t"], s["heading_deg"][:, i], lw=1.0, color=c, label=m)
+        ax.set_ylabel(f"{imu}\n(deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", ncol=min(6, len(series) + 1), fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_distributions(per_scene: dict[str, dict[str, np.ndarray]], path: str | os.PathLike
+                       ) -> Path:
+    """Box plots of per-frame heading error (deg, all IMUs pooled) per scene and method.
+
+    per_scene: scene -> method -> 1-D array of errors.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..interface.rerun_log import method_color
+
+    scenes = list(per_scene)
+    fig, axes = plt.subplots(1, len(scenes), figsize=(max(4.0, 3.2 * len(scenes)), 3.6),
+                             squeeze=False, sharey=True)
+    for ax, scene in zip(axes[0], scenes, strict=True):
+        methods = list(per_scene[scene])
+        data = [per_scene[scene][m] for m in methods]
+        bp = ax.boxplot(data, whis=(5, 95), showfliers=False, patch_artist=True)
+        for patch, m in zip(bp["boxes"], methods, strict=True):
+            patch.set_facecolor(tuple(x / 255 for x in method_color(m)))
+            patch.set_alpha(0.7)
+        ax.set_xticks(range(1, len(methods) + 1), methods, rotation=30, fontsize=8)
+        ax.set_title(scene, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0][0].set_ylabel("heading error (deg)\nbox: quartiles, whiskers: 5-95 %")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
+                 command: str | None = None) -> Path:
+    """report.md with tables and PNG plots for a :class:`magshield.eval.suite.SuiteResult`."""
+    from .suite import code_versions
+
+    out = Path(out_dir)
+    plots = out / "plots"
+    suite = result.suite
+    rows = result.rows
+    ok = [r for r in rows if r.get("status") == "ok"]
+    cols = list(COLUMNS)
+    lines = [f"# Suite `{suite.name}`", ""]
+    if suite.description:
+        lines += [suite.description, ""]
+    st = result.stats
+    lines += [
+        f"{st['scenarios']} scenarios x {len(suite.methods)} methods "
+        f"({', '.join(suite.methods)}); this run simulated {st['simulated']}, ran "
+        f"{st['methods_run']} method runs and evaluated {st['evaluated']} (the rest came from "
+        f"the cache).",
+        "",
+        "Angles in degrees, times in seconds. Heading / inclination errors are BROAD's "
+        "(Laidig et al.) of each IMU's estimate mapped to W by the nominal `R_WG`, pooled over "
+        "the six IMUs; `dist.` / `undist.` split frames by the truth's `true_disturbed`; "
+        "`leaf-root yaw MAE` is the mean |leaf yaw error - root yaw error| the corrector targets; "
+        "`bone error` is the total angle of the six instrumented segments; detector precision / "
+        "recall count a frame as flagged when the method kept the magnetometer out.",
+        "",
+    ]
+    if command:
+        lines += ["Reproduce with:", "", "```bash", command, "```", ""]
+    lines += ["## Summary per method (mean over scenarios)", ""]
+    lines += [format_table(mean_by(ok, ["method"], cols), ["method", "n", *cols],
+                           ["method", "n", *[COLUMNS[c] for c in cols]]), ""]
+    scenes = list(dict.fromkeys(r["scene"] for r in ok))
+    if len(scenes) > 1 or len(suite.scenarios) > 1:
+        lines += ["## Heading RMSE per scene", ""]
+        by = {(r["scene"], r["method"]): r["heading_rmse_deg"]
+              for r in mean_by(ok, ["scene", "method"], ["heading_rmse_deg"])}
+        table = [{"scene": s, **{m: by.get((s, m)) for m in suite.methods}} for s in scenes]
+        lines += [format_table(table, ["scene", *suite.methods]), ""]
+    lines += ["## Per scenario", ""]
+    short = ["method", "heading_rmse_deg", "heading_rmse_dist_deg", "heading_rmse_undist_deg",
+             "heading_max_deg", "leaf_root_yaw_mae_deg", "detector_precision",
+             "detector_recall", "recovery_mean_s"]
+    series_all: dict[str, dict[str, list[np.ndarray]]] = {}
+    for k, sc in enumerate(suite.scenarios):
+        srows = [r for r in rows if r["scenario"] == sc.id]
+        tf = ", ".join(json.dumps(t, sort_keys=True) for t in sc.transforms)
+        lines += [f"### {sc.id}", "",
+                  f"scene `{srows[0]['scene']}`, clip `{srows[0]['clip']}`, sensor "
+                  f"`{sc.sensor}`, seed {sc.seed}, {sc.duration_s} s"
+                  + (f", transforms: {tf}" if tf else ""), ""]
+        okr = [r for r in srows if r["status"] == "ok"]
+        if okr:
+            lines += [format_table(okr, short, ["method", *[COLUMNS[c] for c in short[1:]]]), ""]
+            per_imu = [{"method": r["method"],
+                        **{imu: r.get(f"{imu}.heading_rmse_deg") for imu in IMU_NAMES}}
+                       for r in okr]
+            lines += ["Heading RMSE per IMU:", "", format_table(per_imu, ["method", *IMU_NAMES]),
+                      ""]
+        for r in srows:
+            if r["status"] != "ok":
+                lines += [f"- `{r['method']}`: {r['status']}"]
+        if any(r["status"] != "ok" for r in srows):
+            lines += [""]
+        ser = {m: _load_series(result.series[(sc.id, m)]) for m in suite.methods
+               if (sc.id, m) in result.series}
+        for m, s in ser.items():
+            series_all.setdefault(srows[0]["scene"], {}).setdefault(m, []).append(
+                s["heading_deg"].reshape(-1))
+        if ser and k < max_time_plots:
+            png = plot_heading_over_time(ser, sc.id, plots / f"heading_{sc.id}.png")
+            lines += [f"![heading error over time, {sc.id}](plots/{png.name})", ""]
+    if series_all:
+        png = plot_distributions(
+            {s: {m: np.concatenate(v) for m, v in d.items()} for s, d in series_all.items()},
+            plots / "distributions.png")
+        lines += ["## Heading error distributions per scene", "",
+                  f"![heading error distributions](plots/{png.name})", ""]
+    if result.errors:
+        lines += ["## Failed scenarios", ""]
+        lines += [f"- `{sid}`: {msg}" for sid, msg in result.errors.items()] + [""]
+    v = code_versions()
+    lines += ["## Versions", "", ", ".join(f"{k} `{v[k]}`" for k in sorted(v)), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def write_outputs(result, out_dir: str | os.PathLike, command: str | None = None
+                  ) -> dict[str, Path]:
+    """results.csv, results.json, report.md (+ plots/) in ``out_dir``."""
+    csv_path, json_path = write_rows(result.rows, out_dir)
+    md = write_report(result, out_dir, command=command)
+    return {"csv": csv_path, "json": json_path, "report": md}

@@ -1,0 +1,60 @@
+"""The report's numbers equal a hand computation on a tiny hand-built scenario."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from test_metrics import tiny_scenario
+
+from magshield.eval.report import format_table, write_outputs
+from magshield.eval.suite import Cache, Scenario, Suite, metrics_key, run_suite, write_evaluation
+
+
+@pytest.fixture()
+def cached_suite(tmp_path):
+    """A one-scenario, two-method suite whose evaluations are already in the cache."""
+    rec, rd, yl, yr, _ = tiny_scenario()
+    sc = Scenario(scene="tiny_room", clip="tiny", sensor="ideal", seed=0, duration_s=0.9)
+    suite = Suite(name="tiny", scenarios=[sc], methods=["eskf", "perfect"], metrics={})
+    cache = Cache(tmp_path / "cache")
+    rd_perfect = type(rd)(t=rd.t, R_GS=rd.R_GS.copy(), acc_G=rd.acc_G, gyr_G=rd.gyr_G,
+                          mag_used=np.ones_like(rd.mag_used), method="perfect")
+    # "perfect": every IMU exactly right (undo the estimate's errors)
+    rd_perfect.R_GS[:] = rd.R_GS[:, 4:5]  # head: untouched, equals the truth
+    write_evaluation(cache, metrics_key(sc, "eskf", {}, {}), rec, rd, {})
+    write_evaluation(cache, metrics_key(sc, "perfect", {}, {}), rec, rd_perfect, {})
+    return suite, cache, (yl, yr)
+
+
+def test_cached_suite_recomputes_nothing_and_report_matches_hand(cached_suite, tmp_path):
+    suite, cache, (yl, yr) = cached_suite
+    res = run_suite(suite, tmp_path / "out", cache_dir=cache.root, workers=1)
+    assert res.stats["simulated"] == 0 and res.stats["methods_run"] == 0
+    assert res.stats["evaluated"] == 0 and res.stats["cached_scenarios"] == 1
+    paths = write_outputs(res, tmp_path / "out")
+    hand = np.sqrt(np.mean(np.concatenate([np.degrees(yl) ** 2, np.degrees(yr) ** 2,
+                                           np.zeros(40)])))
+    with open(paths["csv"]) as f:
+        rows = {r["method"]: r for r in csv.DictReader(f)}
+    assert float(rows["eskf"]["heading_rmse_deg"]) == pytest.approx(hand, abs=1e-6)
+    assert float(rows["perfect"]["heading_rmse_deg"]) == pytest.approx(0.0, abs=1e-4)
+    assert float(rows["eskf"]["larm.heading_max_deg"]) == pytest.approx(10.0, abs=1e-6)
+    js = {r["method"]: r for r in json.loads(paths["json"].read_text())}
+    assert js["eskf"]["detector_precision"] == pytest.approx(2 / 3)
+    assert js["perfect"]["detector_precision"] is None  # nothing flagged: NaN -> null
+    md = paths["report"].read_text()
+    assert f"| eskf | 1 | {hand:.2f} |" in md  # summary row: method, n, heading RMSE
+    assert "plots/heading_" in md and (tmp_path / "out" / "plots" / "distributions.png").exists()
+    pngs = list((tmp_path / "out" / "plots").glob("heading_*.png"))
+    assert len(pngs) == 1 and pngs[0].stat().st_size > 10_000
+
+
+def test_format_table_plain_and_markdown():
+    rows = [{"method": "a", "x": 1.234567}, {"method": "bb", "x": float("nan")}]
+    md = format_table(rows, ["method", "x"])
+    assert md.splitlines()[2] == "| a | 1.23 |" and "| bb | - |" in md
+    plain = format_table(rows, ["method", "x"], markdown=False).splitlines()
+    assert plain[0].startswith("method") and plain[2].endswith("1.23")
