@@ -1,0 +1,124 @@
+"""Train the neural yaw corrector from shards made by 'magshield synth'.
+
+Reads every shard_*.npz in DATA, splits by motion (validation clips never trained on), trains the
+Linear + LSTM 256x2 network with Adam (batch 256, sequence chunks) and writes a checkpoint with
+the weights, config, feature normalisation, schema version and training metrics.
+
+'--preset shipped' runs the whole reproducible recipe of the shipped weights: synthesis with
+fixed seeds into --data-dir (resumable), then training, then writes --out (default: the
+package's magshield/weights/yaw_corrector.pt). bench/make_weights.sh calls exactly that.
+
+examples:
+  magshield train data/synth --out my_corrector.pt                 # defaults (3000 steps)
+  magshield train data/synth --out c.pt --steps 500 --max-minutes 5
+  magshield train --preset shipped --workers 2                     # reproduce the shipped weights
+  magshield train --preset naive --out naive.pt --workers 2        # the naive-synthesis ablation
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+#: Recipes: which synth preset, where its data goes, and the training settings.
+TRAIN_PRESETS: dict[str, dict] = {
+    "shipped": {"synth": "shipped", "data_dir": "data/synth_shipped",
+                "train": {"steps": 1500, "seq_len": 300, "seed": 2025, "max_minutes": 12.0}},
+    "naive": {"synth": "naive", "data_dir": "data/synth_naive",
+              "train": {"steps": 800, "seq_len": 300, "seed": 2026, "max_minutes": 6.0}},
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("data", nargs="?", help="folder of shard_*.npz (from magshield synth)")
+    p.add_argument("--out", help="checkpoint to write (.pt); with --preset shipped default: "
+                   "the package weights")
+    p.add_argument("--preset", choices=sorted(TRAIN_PRESETS),
+                   help="synthesise (resumably) and train with a fixed recipe")
+    p.add_argument("--data-dir", help="with --preset: where the shards go")
+    p.add_argument("--workers", type=int, default=1, help="with --preset: synthesis processes")
+    p.add_argument("--config", help="TOML/JSON file with TrainConfig keys")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--seq-len", type=int, dest="seq_len")
+    p.add_argument("--batch-size", type=int, dest="batch_size")
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=int, help="torch threads (default 2)")
+    p.add_argument("--max-minutes", type=float, dest="max_minutes")
+    p.add_argument("--no-bf16", action="store_true", help="train in float32 (slower)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from magshield.interface.commands.synth import load_config_file
+    from magshield.method.corrector.model import DEFAULT_WEIGHTS_PATH
+    from magshield.method.corrector.train import (
+        ShardError,
+        TrainConfig,
+        load_sequences,
+        shard_paths,
+        train,
+    )
+
+    d: dict = {}
+    info: dict = {"command": "magshield train " + " ".join(sys.argv[2:])}
+    data_dir = args.data
+    out = args.out
+    if args.preset:
+        recipe = TRAIN_PRESETS[args.preset]
+        d.update(recipe["train"])
+        data_dir = args.data_dir or data_dir or recipe["data_dir"]
+        if out is None:
+            if args.preset != "shipped":
+                print("error: --out is required for this preset", file=sys.stderr)
+                return 2
+            out = str(DEFAULT_WEIGHTS_PATH)
+        from magshield.sim.synth import SYNTH_PRESETS, SynthConfig, SynthError, synthesize
+
+        scfg = SynthConfig.from_dict(SYNTH_PRESETS[recipe["synth"]])
+        t0 = time.perf_counter()
+        try:
+            manifest = synthesize(scfg, data_dir, workers=args.workers,
+                                  show_progress=False if args.no_progress else None,
+                                  log=lambda s: print(s, file=sys.stderr, flush=True))
+        except SynthError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if not manifest["complete"]:
+            print("error: synthesis incomplete; re-run to resume", file=sys.stderr)
+            return 1
+        info.update(preset=args.preset, synth_config=manifest["config"],
+                    synth_seconds=round(time.perf_counter() - t0, 1),
+                    synth_frames_per_s_per_worker=manifest.get("frames_per_s_per_worker"))
+    if data_dir is None or out is None:
+        print("error: give DATA and --out, or --preset", file=sys.stderr)
+        return 2
+    if args.config:
+        d.update(load_config_file(args.config))
+    for key in ("steps", "seq_len", "batch_size", "lr", "seed", "threads", "max_minutes"):
+        v = getattr(args, key)
+        if v is not None:
+            d[key] = v
+    if args.no_bf16:
+        d["bf16"] = False
+    try:
+        cfg = TrainConfig.from_dict(d)
+        paths = shard_paths(data_dir)
+        data = load_sequences(paths)
+    except (ShardError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    info.update(data_dir=str(data_dir), shards=[p.name for p in paths])
+    print(f"training on {data.offsets[-1]} frames, {data.num_sequences} sequences "
+          f"from {len(paths)} shards", file=sys.stderr, flush=True)
+    metrics = train(data, out, cfg, training_info=info,
+                    log=lambda s: print(s, file=sys.stderr, flush=True))
+    val = metrics.get("val") or {}
+    print(json.dumps({"out": str(Path(out)), "steps": metrics["steps"],
+                      "train_seconds": metrics["train_seconds"],
+                      "val_mean_abs_delta_deg": val.get("mean_abs_delta_deg"),
+                      "val_mean_abs_residual_deg": val.get("mean_abs_residual_deg")}))
+    return 0

@@ -1,0 +1,351 @@
+"""Training-data synthesis for the yaw corrector (paper section 4.2.2), ``magshield synth``.
+
+Each sequence: a motion clip (the built-in procedural library with randomised parameters, or a
+random window of a file from an AMASS ``.npz`` / BVH folder) x a room (a random magnet room from
+:func:`magshield.sim.random_room.random_room`, or the clean Earth field for a fraction of them) x a
+sensor preset x an optional mounting perturbation, through :func:`magshield.sim.simulate.simulate`
+and the method's filter (``run_method(rec.raw(), "detector")`` by default: the filter sees no
+truth). Per frame it stores the corrector's 63 input features, the labels ``Delta`` (5 leaf-minus-
+root yaw errors of the filter against the truth) and the filter's ``mag_used`` flags.
+
+The paper's "naive" ablation (``variant="naive"``): the clean scene only, then a random walk on the
+yaw of each IMU's readings (about the vertical of G) stands in for the magnetic errors.
+
+Output folder::
+
+    shard_00000.npz ...   one per shard (schema magshield.synth_shard/1): features (N, 63) f32,
+                          labels (N, 5) f32 rad, mag_used (N, 6), true_disturbed (N, 6),
+                          seq_offsets (S+1,), seq_meta (JSON: clip, clip_key, scene, sensor, seeds)
+    manifest.json         config, its hash, and one entry per finished shard
+
+Reproducible and resumable: shard i draws everything from ``SeedSequence(seed, spawn_key=(i,))``,
+so its bytes depend neither on the worker count nor on which shards ran before; shards are written
+atomically, and a re-run skips every shard already on disk with the same config hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, fields
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..method.corrector.features import bone_orientations, corrector_features
+from ..method.corrector.labels import corrector_labels
+from ..method.corrector.train import SHARD_SCHEMA, ShardError, read_shard
+from ..readings import Readings
+from ..recording import save_npz_atomic
+from ..rotations import rot_z
+
+MANIFEST_SCHEMA = "magshield.synth_manifest/1"
+MANIFEST_NAME = "manifest.json"
+
+
+class SynthError(ValueError):
+    """Bad synthesis configuration or output folder; the message names the key or path."""
+
+
+@dataclass
+class SynthConfig:
+    """What to synthesise. Defaults: the paper's magnetic synthesis on the built-in clips."""
+
+    num_shards: int = 8
+    sequences_per_shard: int = 4
+    duration_s: float = 20.0
+    rate_hz: float = 100.0
+    #: "builtin", or a folder of AMASS .npz files, or a folder of .bvh files.
+    clips: str = "builtin"
+    sensors: tuple[str, ...] = ("consumer", "mocap")
+    #: Probability that a sequence's IMU mounting is perturbed.
+    perturb_placement: float = 0.5
+    #: Fraction of (magnetic-variant) sequences in the clean Earth field.
+    clean_fraction: float = 0.15
+    #: The filter and detector that make the readings ("detector" = k 3, "eskf" = k 1).
+    method: str = "detector"
+    method_params: dict[str, Any] = field(default_factory=dict)
+    #: "magnetic" (random magnet rooms) or "naive" (clean + random walk on yaw).
+    variant: str = "magnetic"
+    #: Naive variant: random-walk strength on each IMU's yaw, deg / sqrt(s).
+    naive_walk_deg_per_sqrt_s: float = 4.0
+    #: Overrides for random_room's RandomRoomParams.
+    room: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.sensors = tuple(self.sensors)
+        if self.variant not in ("magnetic", "naive"):
+            raise SynthError(f"variant must be 'magnetic' or 'naive', got {self.variant!r}")
+        for name in ("num_shards", "sequences_per_shard"):
+            if int(getattr(self, name)) < 1:
+                raise SynthError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (self.duration_s > 0 and self.rate_hz > 0):
+            raise SynthError("duration_s and rate_hz must be positive")
+        if not self.sensors:
+            raise SynthError("sensors must name at least one preset")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> SynthConfig:
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise SynthError(f"unknown synth config key(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+    def shard_hash(self) -> str:
+        """Hash of everything that changes a shard's content (not num_shards)."""
+        d = asdict(self)
+        d.pop("num_shards")
+        d["sensors"] = list(self.sensors)
+        text = json.dumps(d, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def shard_path(out_dir: Path, index: int) -> Path:
+    return Path(out_dir) / f"shard_{index:05d}.npz"
+
+
+def _clip_files(source: str) -> list[Path]:
+    folder = Path(source)
+    if not folder.is_dir():
+        raise SynthError(f"clips: {source!r} is neither 'builtin' nor a folder")
+    files = sorted([*folder.rglob("*.npz"), *folder.rglob("*.bvh")])
+    if not files:
+        raise SynthError(f"clips: folder {folder} holds no .npz (AMASS) or .bvh files")
+    return files
+
+
+def _draw_clip(cfg: SynthConfig, rng: np.random.Generator):
+    """A clip of about ``duration_s`` and its key (motions with the same key share a split side)."""
+    from .clips import load_clip, random_clip, resample_clip
+
+    if cfg.clips == "builtin":
+        clip_seed = int(rng.integers(2**31))
+        clip = random_clip(np.random.default_rng(clip_seed), duration_s=cfg.duration_s)
+        return clip, f"builtin/{clip.name}/{clip_seed}", {"clip_seed": clip_seed}
+    files = _clip_files(cfg.clips)
+    path = files[int(rng.integers(len(files)))]
+    clip = load_clip(str(path))
+    if abs(clip.fps - cfg.rate_hz) > 1e-6:
+        clip = resample_clip(clip, cfg.rate_hz)
+    n = int(round(cfg.duration_s * clip.fps)) + 1
+    start = int(rng.integers(0, max(clip.num_frames - n, 0) + 1))
+    if clip.num_frames > n:
+        from .clip import MotionClip
+
+        clip = MotionClip(
+            name=clip.name, joint_q=clip.joint_q[start : start + n],
+            trans=clip.trans[start : start + n], fps=clip.fps, betas=clip.betas,
+            gender=clip.gender, source=clip.source, meta=dict(clip.meta),
+        )
+    key = str(path.relative_to(Path(cfg.clips)))
+    return clip, key, {"file": key, "start_frame": start}
+
+
+def _yaw_walk(rng: np.random.Generator, T: int, n: int, rate_hz: float, deg_per_sqrt_s: float):
+    """(T, n) random walks on yaw, rad, starting at 0."""
+    step = np.radians(deg_per_sqrt_s) / np.sqrt(rate_hz)
+    inc = rng.normal(0.0, step, size=(T, n))
+    inc[0] = 0.0
+    return np.cumsum(inc, axis=0)
+
+
+def apply_yaw_walk(readings: Readings, walk: np.ndarray) -> Readings:
+    """Readings with each IMU's R_GS, acc_G, gyr_G turned about the vertical by ``walk`` (T, 6)."""
+    Rz = rot_z(walk)  # (T, 6, 3, 3)
+    extras = dict(readings.extras)
+    if "R_GB" in extras:
+        extras["R_GB"] = Rz @ extras["R_GB"]
+    return Readings(
+        t=readings.t, R_GS=Rz @ readings.R_GS,
+        acc_G=np.einsum("tnij,tnj->tni", Rz, readings.acc_G),
+        gyr_G=np.einsum("tnij,tnj->tni", Rz, readings.gyr_G),
+        mag_used=readings.mag_used, method=readings.method + "+yaw_walk",
+        params=dict(readings.params), extras=extras,
+    )
+
+
+def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dict, dict]:
+    """One sequence -> (arrays: features, labels, mag_used, true_disturbed; metadata)."""
+    from ..method.pipeline import run_method
+    from .random_room import RandomRoomParams, random_room
+    from .scenes import load_scene
+    from .simulate import simulate
+
+    clip, clip_key, clip_meta = _draw_clip(cfg, rng)
+    room_seed = int(rng.integers(2**31))
+    clean = cfg.variant == "naive" or rng.random() < cfg.clean_fraction
+    if clean:
+        scene = load_scene("clean")
+    else:
+        params = RandomRoomParams(**cfg.room) if cfg.room else None
+        scene = random_room(np.random.default_rng(room_seed), params)
+    sensor = str(cfg.sensors[int(rng.integers(len(cfg.sensors)))])
+    perturb = bool(rng.random() < cfg.perturb_placement)
+    sim_seed = int(rng.integers(2**31))
+    rec = simulate(clip, scene=scene, sensor=sensor, rate_hz=cfg.rate_hz, seed=sim_seed,
+                   perturb_placement=perturb)
+    readings = run_method(rec.raw(), cfg.method, params=cfg.method_params or None)
+    walk_seed = None
+    if cfg.variant == "naive":
+        walk_seed = int(rng.integers(2**31))
+        walk = _yaw_walk(np.random.default_rng(walk_seed), readings.num_frames, 6, cfg.rate_hz,
+                         cfg.naive_walk_deg_per_sqrt_s)
+        readings = apply_yaw_walk(readings, walk)
+    R_SB = rec.extras.get("calib_R_SB")
+    feats = corrector_features(bone_orientations(readings.R_GS, R_SB), readings.acc_G)
+    labels = corrector_labels(readings.R_GS, rec.truth["true_R_WS"], rec.earth_field_W)
+    true_dist = rec.truth.get("true_disturbed", rec.extras.get("true_disturbed"))
+    if true_dist is None:
+        true_dist = np.zeros(readings.mag_used.shape, bool)
+    arrays = {
+        "features": feats.astype(np.float32), "labels": labels.astype(np.float32),
+        "mag_used": np.asarray(readings.mag_used, bool),
+        "true_disturbed": np.asarray(true_dist, bool),
+    }
+    meta = {
+        "clip": clip.name, "clip_key": clip_key, **clip_meta, "scene": scene.name,
+        "room_seed": None if clean else room_seed, "sensor": sensor, "perturb_placement": perturb,
+        "sim_seed": sim_seed, "walk_seed": walk_seed, "frames": int(feats.shape[0]),
+        "method": cfg.method,
+    }
+    return arrays, meta
+
+
+def make_shard(cfg: SynthConfig, index: int, out_dir: str | os.PathLike) -> dict[str, Any]:
+    """Synthesise shard ``index`` and write it atomically. Returns its manifest entry."""
+    import torch
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(index,)))
+    parts, metas = [], []
+    for j in range(cfg.sequences_per_shard):
+        arrays, meta = synthesize_sequence(cfg, rng)
+        meta["shard"], meta["sequence"] = index, j
+        parts.append(arrays)
+        metas.append(meta)
+    lens = [p["features"].shape[0] for p in parts]
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out.update({
+        "schema": np.array(SHARD_SCHEMA),
+        "seq_offsets": np.concatenate([[0], np.cumsum(lens)]).astype(np.int64),
+        "seq_meta": np.array(json.dumps(metas, sort_keys=True)),
+        "config_hash": np.array(cfg.shard_hash()),
+        "shard_index": np.array(index),
+    })
+    path = shard_path(Path(out_dir), index)
+    save_npz_atomic(path, out)
+    seconds = time.perf_counter() - t0
+    return {"index": index, "file": path.name, "frames": int(sum(lens)),
+            "sequences": len(lens), "seconds": round(seconds, 3)}
+
+
+def _finished_entry(cfg: SynthConfig, out_dir: Path, index: int) -> dict[str, Any] | None:
+    """The manifest entry of a shard already on disk with this config, else None."""
+    path = shard_path(out_dir, index)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            ok = "config_hash" in z.files and str(z["config_hash"]) == cfg.shard_hash()
+        if not ok:
+            return None
+        s = read_shard(path)
+    except (ShardError, OSError, ValueError, EOFError):
+        return None  # unreadable or foreign: make it again
+    return {"index": index, "file": path.name, "frames": int(s.offsets[-1]),
+            "sequences": s.num_sequences, "seconds": None}
+
+
+def _write_manifest(out_dir: Path, cfg: SynthConfig, entries: dict[int, dict], t_wall: float,
+                    complete: bool) -> None:
+    timed = [e for e in entries.values() if e.get("seconds")]
+    fps = (sum(e["frames"] for e in timed) / sum(e["seconds"] for e in timed)) if timed else None
+    manifest = {
+        "schema": MANIFEST_SCHEMA, "config": asdict(cfg), "config_hash": cfg.shard_hash(),
+        "complete": complete, "shards": [entries[i] for i in sorted(entries)],
+        "frames": int(sum(e["frames"] for e in entries.values())),
+        "frames_per_s_per_worker": fps, "wall_s_this_run": round(t_wall, 1),
+    }
+    tmp = out_dir / (MANIFEST_NAME + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str))
+    os.replace(tmp, out_dir / MANIFEST_NAME)
+
+
+def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1,
+               show_progress: bool | None = None, log=None) -> dict[str, Any]:
+    """Make every missing shard of ``cfg`` in ``out_dir`` (resuming). Returns the manifest dict.
+
+    workers: processes (spawn); 1 runs in this process. The shards' bytes do not depend on it.
+    """
+    from ..interface.progress import progress
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    mpath = out_dir / MANIFEST_NAME
+    if mpath.exists():
+        try:
+            old = json.loads(mpath.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        if old.get("config_hash") not in (None, cfg.shard_hash()):
+            raise SynthError(
+                f"{mpath}: this folder holds shards of another config (hash "
+                f"{old.get('config_hash')}, now {cfg.shard_hash()}); use another --out folder"
+            )
+    for stale in out_dir.glob("shard_*.npz.*.tmp"):  # left by a killed run; never a finished shard
+        stale.unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    entries: dict[int, dict] = {}
+    todo = []
+    for i in range(cfg.num_shards):
+        e = _finished_entry(cfg, out_dir, i)
+        if e is None:
+            todo.append(i)
+        else:
+            entries[i] = e
+    if log and entries:
+        log(f"resuming: {len(entries)} shard(s) already done, {len(todo)} to make")
+    bar = progress(total=len(todo), desc="synth shards", unit="shard", enabled=show_progress)
+    try:
+        if workers <= 1:
+            for i in todo:
+                entries[i] = make_shard(cfg, i, out_dir)
+                _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0, False)
+                bar.update(1)
+                if log:
+                    log(json.dumps(entries[i]))
+        else:
+            ctx = get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                futs = [pool.submit(make_shard, cfg, i, str(out_dir)) for i in todo]
+                for fut in as_completed(futs):
+                    e = fut.result()
+                    entries[e["index"]] = e
+                    _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0, False)
+                    bar.update(1)
+                    if log:
+                        log(json.dumps(e))
+    finally:
+        bar.close()
+    _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0,
+                    complete=len(entries) == cfg.num_shards)
+    return json.loads(mpath.read_text())
+
+
+#: Named configurations (``magshield synth --preset NAME``). "shipped" makes the data of the
+#: shipped weights (bench/make_weights.sh); "naive" the ablation's; "tiny" a smoke test.
+SYNTH_PRESETS: dict[str, dict[str, Any]] = {
+    "shipped": {"num_shards": 24, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2025},
+    "naive": {"num_shards": 12, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2026,
+              "variant": "naive"},
+    "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 3.0, "seed": 0},
+}
