@@ -112,7 +112,8 @@ def write_rows(rows: Sequence[dict[str, Any]], out_dir: str | os.PathLike) -> tu
     return csv_path, json_path
 
 
-def _load_series(path: Path) -> dict[str, np.ndarray]:
+def load_series(path: Path) -> dict[str, np.ndarray]:
+    """The per-frame series a suite stored for one (scenario, method): t, heading_deg, ..."""
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
 
@@ -256,7 +257,7 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
                 lines += [f"- `{r['method']}`: {r['status']}"]
         if any(r["status"] != "ok" for r in srows):
             lines += [""]
-        ser = {m: _load_series(result.series[(sc.id, m)]) for m in suite.methods
+        ser = {m: load_series(result.series[(sc.id, m)]) for m in suite.methods
                if (sc.id, m) in result.series}
         for m, s in ser.items():
             series_all.setdefault(srows[0]["scene"], {}).setdefault(m, []).append(

@@ -1,0 +1,99 @@
+"""Run a scenario suite (bench/NAME.toml or a path) and write results and a report.
+
+Each scenario (scene x clip x sensor preset x seed, plus any transform such as dropped samples
+or a magnetised sensor) is simulated once; every method of the suite runs on it; the metrics
+compare each method's readings with the truth. Work is cached under OUT/cache by a hash of its
+inputs and of the code, so running the same suite again only computes what changed.
+
+Examples:
+  magshield bench clean                           # non-regression on undisturbed scenes
+  magshield bench paper --out out/paper --workers 2
+  magshield bench stress --rrd out/stress/rrd     # also one .rrd per scenario
+  magshield bench bench/my_suite.toml --list      # show the scenarios, run nothing
+
+Output in OUT (default out/SUITE): results.csv and results.json (one row per scenario and
+method), report.md (tables) and plots/*.png (heading error over time, error distributions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("suite", help="suite name (bench/NAME.toml: paper, clean, stress) or a "
+                        "path to a suite .toml")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default out/SUITE)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel processes (default: one per CPU, at most one per scenario)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="cache folder (default OUT/cache); share it between output folders")
+    parser.add_argument("--rrd", type=Path, default=None, metavar="DIR",
+                        help="also write one rerun recording per scenario into DIR")
+    parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+
+
+def run(args: argparse.Namespace) -> int:
+    from magshield.eval.report import COLUMNS, format_table, mean_by, write_outputs
+    from magshield.eval.suite import SuiteError, load_suite, run_suite
+
+    try:
+        suite = load_suite(args.suite)
+    except SuiteError as e:
+        print(f"magshield bench: {e}", file=sys.stderr)
+        return 2
+    if args.list:
+        print(f"suite {suite.name}: {len(suite.scenarios)} scenarios x methods "
+              f"{', '.join(suite.methods)}")
+        for sc in suite.scenarios:
+            print(f"  {sc.id}")
+        return 0
+    if args.workers is not None and args.workers < 1:
+        print("magshield bench: --workers must be >= 1", file=sys.stderr)
+        return 2
+    out = args.out or Path("out") / suite.name
+    result = run_suite(suite, out, workers=args.workers, cache_dir=args.cache,
+                       show_progress=None if not args.quiet else False)
+    command = "magshield bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 2 else f"magshield bench {args.suite}"
+    paths = write_outputs(result, out, command=command)
+    if args.rrd is not None:
+        write_rrds(result, args.rrd)
+    st = result.stats
+    if not args.quiet:
+        ok = [r for r in result.rows if r.get("status") == "ok"]
+        cols = ["heading_rmse_deg", "heading_rmse_dist_deg", "heading_rmse_undist_deg",
+                "leaf_root_yaw_mae_deg", "detector_precision", "detector_recall"]
+        print(format_table(mean_by(ok, ["method"], cols), ["method", "n", *cols],
+                           ["method", "n", *[COLUMNS[c] for c in cols]], markdown=False))
+        skipped = sorted({f"{r['method']}: {r['status']}" for r in result.rows
+                          if r.get("status") != "ok"})
+        for s in skipped:
+            print(f"  not scored: {s}")
+    print(f"{st['scenarios']} scenarios ({st['cached_scenarios']} fully cached): simulated "
+          f"{st['simulated']}, method runs {st['methods_run']}, evaluated {st['evaluated']}, "
+          f"failed {st['failed']}")
+    print(f"report: {paths['report']}  rows: {paths['csv']}")
+    for sid, msg in result.errors.items():
+        print(f"  scenario {sid}: {msg}", file=sys.stderr)
+    return 1 if result.errors and len(result.errors) == st["scenarios"] else 0
+
+
+def write_rrds(result, folder: Path) -> list[Path]:
+    """One .rrd per scenario with every method that produced readings."""
+    from magshield.interface.rerun_log import log_recording
+
+    written = []
+    for sc in result.suite.scenarios:
+        if sc.id in result.errors:
+            continue
+        rec = result.recording(sc)
+        rds = {m: r for m in result.suite.methods if (r := result.readings(sc, m)) is not None}
+        written.append(log_recording(rec, folder / f"{sc.id}.rrd", readings=rds,
+                                     scene=sc.scene, name=sc.id))
+    print(f"rerun recordings: {folder} ({len(written)} files; open one with magshield view)")
+    return written

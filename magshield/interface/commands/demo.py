@@ -1,0 +1,123 @@
+"""The main job: a built-in clip through the office scene, every method, a table, a plot, a .rrd.
+
+Simulates the default procedural clip (no download) walking through the `office` scene with
+consumer-grade sensors, runs every method on the same raw streams (eskf: the per-IMU baseline,
+k = 1; detector: the pose-aware detector, k = 3; magshield: detector + neural yaw corrector; and
+the peers vqf and madgwick), scores each against the truth and writes, in the output folder:
+  table.md          the table printed on the terminal
+  demo.png          heading error over time per IMU and method, disturbed time shaded
+  demo.rrd          a rerun recording (magshield view OUT/demo.rrd)
+  report.md, results.csv, results.json, plots/   the full bench report of this one scenario
+A method that is not available yet (e.g. magshield before its weights exist) is skipped with a
+note saying why. A second run with the same options reuses OUT/cache and takes seconds.
+
+Examples:
+  magshield demo
+  magshield demo --scene lab_bench --duration 30 --out out/demo_lab
+  magshield demo --clip walk_turns --duration 5 --no-rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_METHODS = ("eskf", "detector", "magshield", "vqf", "madgwick")
+DEFAULT_SCENE = "office"
+DEFAULT_DURATION_S = 20.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("out/demo"),
+                        help="output folder (default out/demo)")
+    parser.add_argument("--clip", default=None,
+                        help="built-in clip name or an AMASS .npz / BVH path (default: the "
+                        "built-in default clip; see magshield clips)")
+    parser.add_argument("--scene", default=DEFAULT_SCENE,
+                        help=f"scene name or .toml path (default {DEFAULT_SCENE}; see "
+                        "magshield scenes)")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
+                        help=f"clip length in seconds (default {DEFAULT_DURATION_S:g})")
+    parser.add_argument("--sensor", default="consumer",
+                        help="sensor preset: ideal, consumer, mocap (default consumer)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                        help="comma-separated methods (default: all five)")
+    parser.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
+
+
+def run(args: argparse.Namespace) -> int:
+    from magshield.eval.report import COLUMNS, format_table, plot_heading_over_time, write_outputs
+    from magshield.eval.suite import Scenario, Suite, SuiteError, run_suite
+
+    t0 = time.perf_counter()
+    if not args.duration > 0:
+        print(f"magshield demo: --duration must be positive, got {args.duration}", file=sys.stderr)
+        return 2
+    clip = args.clip
+    if clip is None:
+        from magshield.sim.clips import DEFAULT_CLIP
+
+        clip = DEFAULT_CLIP
+    scene = args.scene
+    if scene.endswith(".toml"):
+        if not Path(scene).exists():
+            print(f"magshield demo: --scene {scene}: no such file", file=sys.stderr)
+            return 2
+        scene = str(Path(scene).resolve())
+    if Path(clip).suffix in (".npz", ".bvh"):
+        clip = str(Path(clip).resolve())
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    sc = Scenario(scene=scene, clip=clip, sensor=args.sensor, seed=args.seed,
+                  duration_s=args.duration, name="demo")
+    suite = Suite(name="demo", scenarios=[sc], methods=methods,
+                  description=f"`magshield demo`: clip `{clip}` through scene `{args.scene}`, "
+                  f"{args.duration:g} s, `{args.sensor}` sensors, seed {args.seed}.",
+                  metrics={"warmup_s": 1.0})
+    out: Path = args.out
+    print(f"demo: clip {clip!r}, scene {args.scene!r}, {args.duration:g} s, sensor "
+          f"{args.sensor!r}, methods {', '.join(methods)}")
+    try:
+        result = run_suite(suite, out, workers=1)
+    except SuiteError as e:
+        print(f"magshield demo: {e}", file=sys.stderr)
+        return 2
+    if result.errors:
+        for msg in result.errors.values():
+            print(f"magshield demo: the simulation failed: {msg}", file=sys.stderr)
+        return 1
+    command = "magshield demo " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    write_outputs(result, out, command=command.strip())
+    ok = [r for r in result.rows if r["status"] == "ok"]
+    cols = ["heading_rmse_deg", "heading_rmse_dist_deg", "heading_rmse_undist_deg",
+            "heading_max_deg", "leaf_root_yaw_mae_deg", "bone_total_mean_deg",
+            "detector_precision", "detector_recall"]
+    headers = ["method", *[COLUMNS[c] for c in cols]]
+    table_md = format_table(ok, ["method", *cols], headers)
+    (out / "table.md").write_text(table_md + "\n")
+    print()
+    print(format_table(ok, ["method", *cols], headers, markdown=False))
+    for r in result.rows:
+        if r["status"] != "ok":
+            print(f"  {r['method']}: not run ({r['status']})")
+    from magshield.eval.report import load_series
+
+    series = {m: load_series(p) for (sid, m), p in result.series.items() if sid == sc.id}
+    if series:
+        png = plot_heading_over_time(
+            series, f"heading error: {clip} through {args.scene} ({args.sensor} sensors)",
+            out / "demo.png")
+        print(f"\nplot: {png}")
+    if not args.no_rrd:
+        rec = result.recording(sc)
+        rds = {m: r for m in methods if (r := result.readings(sc, m)) is not None}
+        from magshield.interface.rerun_log import log_recording
+
+        rrd = log_recording(rec, out / "demo.rrd", readings=rds, scene=scene, name="demo")
+        print(f"rerun recording: {rrd}  (open with: magshield view {rrd})")
+    print(f"report: {out / 'report.md'}  ({time.perf_counter() - t0:.1f} s; cache in "
+          f"{out / 'cache'})")
+    return 0
