@@ -1,0 +1,348 @@
+"""Sensor error models: what a real IMU adds to the ideal readings. Seeded and vectorised.
+
+Per IMU and axis (6 IMUs x 3 axes), for the accelerometer and the gyroscope::
+
+    y = M (x) + b0 + b_walk(t) + n(t),  M = I + diag(scale) + cross-axis terms
+
+then range saturation (clip, flagged per sample and axis) and quantisation to the LSB.
+``b0`` is the constant (turn-on) bias, ``b_walk`` a bias random walk, ``n`` white noise. A noise
+density ``N`` (unit/sqrt(Hz)) becomes a per-sample standard deviation ``N sqrt(rate_hz)``, the
+discretisation under which integrating the samples gives the angle / velocity random walk
+``N sqrt(t)`` the density promises. A bias random walk density ``K`` (unit/s/sqrt(Hz)) gives
+per-sample increments of ``K sqrt(dt)``.
+
+The magnetometer (normalised by the Earth-field magnitude, like the Recording) gets a soft-iron
+matrix ``S = I + E`` (``E`` symmetric) and a hard-iron offset ``h``: ``m = S m_true + h + n``,
+then saturation and quantisation. Its parameters are in tesla and are divided by the Earth-field
+magnitude when applied.
+
+Every error component draws from its own child generator of the ``rng`` passed in, so switching
+one error on or off leaves the random draws of the others unchanged; the same seed gives
+bit-identical output.
+
+Presets (:data:`SENSOR_PRESETS`):
+
+``ideal``
+    no error at all (the reference for physics tests).
+``consumer``: ICM-20948-class MEMS (TDK InvenSense ICM-20948 datasheet DS-000189 rev. 1.3)
+    gyroscope: rate noise spectral density 0.015 dps/sqrt(Hz); full scale +-2000 dps, 16-bit
+    (LSB 2000/32768 dps); sensitivity tolerance +-1.5 % and cross-axis +-2 % (taken as 3 sigma).
+    The datasheet's initial zero-rate offset (+-5 dps) is what every body-worn system removes by
+    a still-period calibration at power-on; the preset keeps a residual of 0.1 dps (1 sigma, our
+    assumption) and a bias random walk of 3e-4 dps/s/sqrt(Hz) (our assumption: ~0.03 dps drift
+    over 10 s, typical of consumer MEMS warm-up and temperature drift).
+    accelerometer: noise spectral density 230 ug/sqrt(Hz); full scale +-16 g, 16-bit
+    (LSB 16 g/32768); component-level zero-g tolerance +-25 mg, sensitivity tolerance +-0.5 %,
+    cross-axis +-2 % (all taken as 3 sigma); bias walk 1e-4 m/s^2/s/sqrt(Hz) (assumption).
+    magnetometer (AK09916 die inside): full scale +-4900 uT, 16-bit, 0.15 uT/LSB. The zero-field
+    output tolerance (+-2000 LSB = +-300 uT) is removed by the usual hard-iron calibration; the
+    preset keeps a residual hard-iron offset of 1 uT and a soft-iron error of 1 % (1 sigma, our
+    assumption) and a white noise of 0.3 uT rms per sample (assumption, ~2 LSB; the datasheet
+    gives no noise figure).
+``mocap``: Xsens MTi-class, factory calibrated (Xsens MTi 1-series datasheet and MTi 100-series
+    user manual MT0605P)
+    gyroscope: noise density 0.007 dps/sqrt(Hz) (MTi-1), in-run bias stability 10 deg/h
+    (MTi-1 and MTi-300), range +-2000 dps; residual turn-on bias 0.02 dps, scale 0.1 %,
+    misalignment 0.05 deg (1 sigma; assumption from the factory calibration certificates).
+    accelerometer: noise density 60 ug/sqrt(Hz) (MTi-300; the MTi-1 lists 120 ug/sqrt(Hz)),
+    in-run bias stability 15 ug (MTi-300; MTi-1: 0.03 mg), range +-16 g; residual turn-on bias
+    2 mg, scale 0.1 %, misalignment 0.05 deg (assumption).
+    magnetometer: noise 0.5 mGauss = 0.05 uT rms, resolution 0.25 mGauss (MTi-1), range
+    +-8 Gauss = +-800 uT; residual hard iron 0.5 uT and soft iron 0.5 % (assumption).
+    An in-run bias stability ``B`` is turned into a bias random walk with the density that
+    reaches ``B`` after 100 s: ``K = B / sqrt(100 s)``. Floats out, no quantisation of acc / gyr.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..constants import GRAVITY_MPS2, NUM_IMUS
+
+_DEG = math.pi / 180.0
+_G = GRAVITY_MPS2
+_UT = 1e-6
+
+
+class SensorModelError(ValueError):
+    """A sensor-model description (preset name, dict, TOML / JSON file) is malformed."""
+
+
+@dataclass(frozen=True)
+class InertialErrors:
+    """Error parameters of one triaxial accelerometer or gyroscope, SI units of the sensor.
+
+    Units: m/s^2 for the accelerometer, rad/s for the gyroscope ("unit" below).
+    noise_density: white noise, unit/sqrt(Hz). bias_walk: bias random walk, unit/s/sqrt(Hz).
+    bias_std: constant (turn-on) bias per axis, 1 sigma, unit. scale_std: scale-factor error,
+    1 sigma, fraction. misalign_std: cross-axis coupling (axis misalignment), 1 sigma, rad.
+    range: saturation limit per axis, unit (inf: none). resolution: LSB, unit (0: none).
+    """
+
+    noise_density: float = 0.0
+    bias_walk: float = 0.0
+    bias_std: float = 0.0
+    scale_std: float = 0.0
+    misalign_std: float = 0.0
+    range: float = math.inf
+    resolution: float = 0.0
+
+
+@dataclass(frozen=True)
+class MagErrors:
+    """Error parameters of the triaxial magnetometer, tesla.
+
+    noise_std: white noise per sample, T rms. hard_iron_std: constant offset per axis, 1 sigma, T.
+    soft_iron_std: soft-iron matrix ``I + E``, ``E`` symmetric with entries of this 1 sigma.
+    range: saturation per axis, T (inf: none). resolution: LSB, T (0: none).
+    """
+
+    noise_std: float = 0.0
+    hard_iron_std: float = 0.0
+    soft_iron_std: float = 0.0
+    range: float = math.inf
+    resolution: float = 0.0
+
+
+def _check_params(obj: Any, where: str) -> None:
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v) or v < 0:
+            raise SensorModelError(f"{where}.{f.name} must be a number >= 0, got {v!r}")
+        if f.name != "range" and math.isinf(v):
+            raise SensorModelError(f"{where}.{f.name} must be finite, got {v!r}")
+        if f.name == "range" and v == 0:
+            raise SensorModelError(f"{where}.range must be > 0 (inf for none), got 0")
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """A full IMU error model (accelerometer, gyroscope, magnetometer); see the module docstring."""
+
+    name: str = "ideal"
+    acc: InertialErrors = field(default_factory=InertialErrors)
+    gyr: InertialErrors = field(default_factory=InertialErrors)
+    mag: MagErrors = field(default_factory=MagErrors)
+
+    def __post_init__(self) -> None:
+        _check_params(self.acc, f"sensor {self.name!r}: acc")
+        _check_params(self.gyr, f"sensor {self.name!r}: gyr")
+        _check_params(self.mag, f"sensor {self.name!r}: mag")
+
+    @property
+    def is_ideal(self) -> bool:
+        return self.acc == InertialErrors() and self.gyr == InertialErrors() \
+            and self.mag == MagErrors()
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict (an infinite range is written as None) that :meth:`from_dict` reads."""
+        d = asdict(self)
+        for part in ("acc", "gyr", "mag"):
+            d[part] = {k: (None if isinstance(v, float) and math.isinf(v) else v)
+                       for k, v in d[part].items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "sensor model") -> SensorModel:
+        """Build from a dict ``{"name", "preset"?, "acc": {...}, "gyr": {...}, "mag": {...}}``.
+
+        With ``preset`` the named preset is the base and the given fields override it.
+        Unknown keys raise :class:`SensorModelError` naming them.
+        """
+        if not isinstance(d, dict):
+            raise SensorModelError(f"{where}: expected a table / dict, got {type(d).__name__}")
+        unknown = set(d) - {"name", "preset", "acc", "gyr", "mag"}
+        if unknown:
+            raise SensorModelError(f"{where}: unknown key(s) {sorted(unknown)}")
+        base = SENSOR_PRESETS[_preset_name(d["preset"], where)] if "preset" in d else cls()
+        parts = {}
+        for part, typ in (("acc", InertialErrors), ("gyr", InertialErrors), ("mag", MagErrors)):
+            sub = d.get(part, {}) or {}
+            if not isinstance(sub, dict):
+                raise SensorModelError(f"{where}: key {part!r} must be a table / dict")
+            known = {f.name for f in fields(typ)}
+            bad = set(sub) - known
+            if bad:
+                raise SensorModelError(
+                    f"{where}: unknown key(s) {sorted(bad)} in {part!r}; known: {sorted(known)}")
+            vals = {k: (math.inf if (k == "range" and v is None) else v) for k, v in sub.items()}
+            try:
+                vals = {k: float(v) for k, v in vals.items()}
+            except (TypeError, ValueError) as e:
+                raise SensorModelError(f"{where}: {part!r} has a non-numeric value ({e})") from None
+            parts[part] = replace(getattr(base, part), **vals)
+        name = str(d.get("name", d.get("preset", "custom")))
+        return cls(name=name, **parts)
+
+    # ---- applying the errors -------------------------------------------------------------------
+    def apply(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, rate_hz: float,
+              rng: np.random.Generator | int, earth_field_T: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Corrupt ideal readings.
+
+        acc_S: (T, 6, 3) specific force in S, m/s^2. gyr_S: (T, 6, 3) rad/s. mag_S: (T, 6, 3)
+        field in S normalised by ``earth_field_T`` (tesla, the Earth-field magnitude).
+        rate_hz: sample rate, Hz. rng: a Generator or seed.
+        Returns ``(acc, gyr, mag, flags)`` with the same shapes and ``flags`` =
+        ``{"saturated_acc", "saturated_gyr", "saturated_mag"}`` (T, 6, 3) bool.
+        """
+        acc_S, gyr_S, mag_S = (np.asarray(a, dtype=float) for a in (acc_S, gyr_S, mag_S))
+        for name, a in (("acc_S", acc_S), ("gyr_S", gyr_S), ("mag_S", mag_S)):
+            if a.ndim != 3 or a.shape[1:] != (NUM_IMUS, 3) or a.shape != acc_S.shape:
+                raise ValueError(f"{name} has shape {a.shape}, expected (T, {NUM_IMUS}, 3) "
+                                 f"like acc_S {acc_S.shape}")
+        if not (rate_hz > 0 and earth_field_T > 0):
+            raise ValueError(f"rate_hz and earth_field_T must be > 0, got {rate_hz}, "
+                             f"{earth_field_T}")
+        rng = np.random.default_rng(rng)
+        # One child stream per sensor (and per error component inside), fixed order.
+        r_acc, r_gyr, r_mag = rng.spawn(3)
+        acc, sat_acc = _apply_inertial(acc_S, self.acc, rate_hz, r_acc)
+        gyr, sat_gyr = _apply_inertial(gyr_S, self.gyr, rate_hz, r_gyr)
+        mag, sat_mag = _apply_mag(mag_S, self.mag, earth_field_T, r_mag)
+        flags = {"saturated_acc": sat_acc, "saturated_gyr": sat_gyr, "saturated_mag": sat_mag}
+        return acc, gyr, mag, flags
+
+
+def _saturate_quantise(y: np.ndarray, rng_: float, lsb: float) -> tuple[np.ndarray, np.ndarray]:
+    sat = np.abs(y) > rng_
+    if np.isfinite(rng_):
+        y = np.clip(y, -rng_, rng_)
+    if lsb > 0:
+        y = np.round(y / lsb) * lsb
+    return y, sat
+
+
+def _apply_inertial(x: np.ndarray, p: InertialErrors, rate_hz: float,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """y = M x + b0 + walk + noise, saturated and quantised. x: (T, 6, 3)."""
+    T = x.shape[0]
+    g_scale, g_mis, g_bias, g_walk, g_noise = rng.spawn(5)
+    y = x.copy()
+    if p.scale_std > 0 or p.misalign_std > 0:
+        M = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)).copy()
+        if p.scale_std > 0:
+            M[:, [0, 1, 2], [0, 1, 2]] += g_scale.normal(0.0, p.scale_std, (NUM_IMUS, 3))
+        if p.misalign_std > 0:
+            off = g_mis.normal(0.0, p.misalign_std, (NUM_IMUS, 3, 3))
+            off[:, [0, 1, 2], [0, 1, 2]] = 0.0
+            M += off
+        y = np.einsum("iab,tib->tia", M, x)
+    if p.bias_std > 0:
+        y += g_bias.normal(0.0, p.bias_std, (NUM_IMUS, 3))
+    if p.bias_walk > 0:
+        steps = g_walk.normal(0.0, p.bias_walk * math.sqrt(1.0 / rate_hz), (T, NUM_IMUS, 3))
+        steps[0] = 0.0  # the walk starts at the turn-on bias
+        y += np.cumsum(steps, axis=0)
+    if p.noise_density > 0:
+        y += g_noise.normal(0.0, p.noise_density * math.sqrt(rate_hz), (T, NUM_IMUS, 3))
+    return _saturate_quantise(y, p.range, p.resolution)
+
+
+def _apply_mag(m: np.ndarray, p: MagErrors, earth_T: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """m = S m_true + h + noise (normalised units), saturated and quantised. m: (T, 6, 3)."""
+    T = m.shape[0]
+    g_soft, g_hard, g_noise = rng.spawn(3)
+    y = m.copy()
+    if p.soft_iron_std > 0:
+        E = g_soft.normal(0.0, p.soft_iron_std, (NUM_IMUS, 3, 3))
+        S = np.eye(3) + 0.5 * (E + np.swapaxes(E, -1, -2))
+        y = np.einsum("iab,tib->tia", S, m)
+    if p.hard_iron_std > 0:
+        y += g_hard.normal(0.0, p.hard_iron_std / earth_T, (NUM_IMUS, 3))
+    if p.noise_std > 0:
+        y += g_noise.normal(0.0, p.noise_std / earth_T, (T, NUM_IMUS, 3))
+    return _saturate_quantise(y, p.range / earth_T, p.resolution / earth_T)
+
+
+# ---- presets ----------------------------------------------------------------------------------
+def _walk_from_instability(b: float) -> float:
+    """Bias random walk density reaching in-run bias stability ``b`` after 100 s."""
+    return b / math.sqrt(100.0)
+
+
+SENSOR_PRESETS: dict[str, SensorModel] = {
+    "ideal": SensorModel(name="ideal"),
+    "consumer": SensorModel(
+        name="consumer",
+        acc=InertialErrors(
+            noise_density=230e-6 * _G, bias_walk=1e-4, bias_std=25e-3 * _G / 3,
+            scale_std=0.005 / 3, misalign_std=0.02 / 3, range=16 * _G,
+            resolution=16 * _G / 32768),
+        gyr=InertialErrors(
+            noise_density=0.015 * _DEG, bias_walk=3e-4 * _DEG, bias_std=0.1 * _DEG,
+            scale_std=0.015 / 3, misalign_std=0.02 / 3, range=2000 * _DEG,
+            resolution=2000 * _DEG / 32768),
+        mag=MagErrors(
+            noise_std=0.3 * _UT, hard_iron_std=1.0 * _UT, soft_iron_std=0.01,
+            range=4900 * _UT, resolution=0.15 * _UT),
+    ),
+    "mocap": SensorModel(
+        name="mocap",
+        acc=InertialErrors(
+            noise_density=60e-6 * _G, bias_walk=_walk_from_instability(15e-6 * _G),
+            bias_std=2e-3 * _G, scale_std=0.001, misalign_std=0.05 * _DEG, range=16 * _G),
+        gyr=InertialErrors(
+            noise_density=0.007 * _DEG, bias_walk=_walk_from_instability(10 * _DEG / 3600),
+            bias_std=0.02 * _DEG, scale_std=0.001, misalign_std=0.05 * _DEG,
+            range=2000 * _DEG),
+        mag=MagErrors(
+            noise_std=0.05 * _UT, hard_iron_std=0.5 * _UT, soft_iron_std=0.005,
+            range=800 * _UT, resolution=0.025 * _UT),
+    ),
+}
+
+
+def _preset_name(name: Any, where: str) -> str:
+    if not isinstance(name, str) or name not in SENSOR_PRESETS:
+        raise SensorModelError(
+            f"{where}: unknown sensor preset {name!r}; presets: {sorted(SENSOR_PRESETS)}")
+    return name
+
+
+def get_sensor_model(name_or_dict: str | os.PathLike | dict | SensorModel) -> SensorModel:
+    """A sensor model from a preset name, a dict, or a ``.toml`` / ``.json`` file.
+
+    Files and dicts take the form of :meth:`SensorModel.from_dict`, e.g. in TOML::
+
+        preset = "consumer"      # base, optional
+        name = "consumer_noisy"
+        [gyr]
+        noise_density = 5e-4     # rad/s/sqrt(Hz)
+    """
+    if isinstance(name_or_dict, SensorModel):
+        return name_or_dict
+    if isinstance(name_or_dict, dict):
+        return SensorModel.from_dict(name_or_dict)
+    s = str(name_or_dict)
+    if s in SENSOR_PRESETS:
+        return SENSOR_PRESETS[s]
+    path = Path(s)
+    if path.suffix.lower() in (".toml", ".json"):
+        if not path.exists():
+            raise SensorModelError(f"{path}: no such sensor-model file")
+        text = path.read_text()
+        try:
+            if path.suffix.lower() == ".json":
+                d = json.loads(text)
+            else:
+                try:
+                    import tomllib
+                except ImportError:  # Python 3.10
+                    import tomli as tomllib
+
+                d = tomllib.loads(text)
+        except ValueError as e:  # JSONDecodeError and TOMLDecodeError are ValueErrors
+            raise SensorModelError(f"{path}: cannot parse ({e})") from None
+        d.setdefault("name", path.stem)
+        return SensorModel.from_dict(d, where=str(path))
+    raise SensorModelError(
+        f"unknown sensor model {s!r}: give a preset {sorted(SENSOR_PRESETS)} or a .toml/.json file")

@@ -1,0 +1,189 @@
+"""Playback physics: MuJoCo's gyro / accelerometer against closed forms and finite differences."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from magshield.constants import GRAVITY_MPS2, GRAVITY_W, IMU_JOINTS, NUM_JOINTS
+from magshield.rotations import (
+    angular_velocity_from_rotations,
+    quat_multiply,
+    rotvec_to_quat,
+)
+from magshield.sim.clip import MotionClip
+from magshield.sim.humanoid import build_humanoid
+from magshield.sim.playback import (
+    central_qvel_qacc,
+    differentiate_qpos,
+    play,
+    smooth_clip_arrays,
+)
+
+UPRIGHT = rotvec_to_quat(np.array([np.pi / 2, 0.0, 0.0]))  # C's y up -> W's z up
+
+
+def _still(T, fps=100.0):
+    q = np.zeros((T, NUM_JOINTS, 4))
+    q[..., 0] = 1.0
+    q[:, 0] = UPRIGHT
+    return q, np.zeros((T, 3))
+
+
+def smooth_test_clip(duration_s=4.0, fps=100.0):
+    """A smooth walking-like motion: turning root, forward translation, swinging limbs."""
+    t = np.arange(int(duration_s * fps) + 1) / fps
+    T = t.size
+    w = 2 * np.pi * 0.9  # stride frequency
+    rv = np.zeros((T, NUM_JOINTS, 3))
+    rv[:, 1, 0] = -0.4 * np.sin(w * t)  # left hip flexion
+    rv[:, 2, 0] = 0.4 * np.sin(w * t)
+    rv[:, 4, 0] = 0.5 * (1 - np.cos(w * t))  # knees
+    rv[:, 5, 0] = 0.5 * (1 + np.cos(w * t))
+    rv[:, 16, 2] = -1.2 + 0.3 * np.sin(w * t)  # shoulders down from the T-pose, swinging
+    rv[:, 17, 2] = 1.2 + 0.3 * np.sin(w * t)
+    rv[:, 18, 1] = -0.6 - 0.3 * np.sin(w * t)  # elbows
+    rv[:, 19, 1] = 0.6 - 0.3 * np.sin(w * t)
+    rv[:, 3, 1] = 0.15 * np.sin(w * t)  # trunk twist
+    rv[:, 15, 0] = 0.2 * np.sin(0.5 * w * t)  # head nod
+    q = rotvec_to_quat(rv)
+    yaw = 0.4 * t + 0.3 * np.sin(0.5 * t)
+    q[:, 0] = quat_multiply(rotvec_to_quat(yaw[:, None] * np.array([0, 0, 1.0])), UPRIGHT)
+    heading = np.stack([np.sin(yaw), -np.cos(yaw)], -1)
+    trans = np.zeros((T, 3))
+    trans[:, :2] = np.cumsum(1.2 * heading / fps, axis=0)
+    trans[:, 2] = 0.02 * np.cos(2 * w * t)
+    return MotionClip("smooth_test", q, trans, fps)
+
+
+@pytest.fixture(scope="module")
+def humanoid():
+    return build_humanoid()
+
+
+def test_static_pose_reads_gravity_up_and_zero_rate(humanoid):
+    q, tr = _still(30)
+    q[:, 16] = rotvec_to_quat(np.array([0.0, 0.0, -1.3]))  # arm down: forearm not axis-aligned
+    q[:, 4] = rotvec_to_quat(np.array([0.7, 0.0, 0.0]))
+    kin = play(humanoid, MotionClip("still", q, tr, 100.0))
+    up_S = kin.R_WS[..., 2, :]  # row 2 of R_WS = world up in S
+    np.testing.assert_allclose(kin.acc_S, GRAVITY_MPS2 * up_S, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(kin.acc_S, axis=-1), GRAVITY_MPS2, atol=1e-9)
+    np.testing.assert_array_equal(kin.gyr_S, 0.0)
+
+
+def test_spinning_body_centripetal_and_gyro(humanoid):
+    """Root spinning at constant rate w about world z: a = -w^2 r (horizontal), gyro = R^T w."""
+    T, fps, w = 80, 100.0, 3.0
+    q, tr = _still(T)
+    t = np.arange(T) / fps
+    q[:, 0] = quat_multiply(rotvec_to_quat(w * t[:, None] * np.array([0, 0, 1.0])), UPRIGHT)
+    q[:, 18] = rotvec_to_quat(np.array([0.0, -0.8, 0.0]))  # bent elbow: a richer lever arm
+    kin = play(humanoid, MotionClip("spin", q, tr, fps))
+    axis_p = kin.joint_p_W[:, 0, :2]  # the pelvis stays on the spin axis
+    r = kin.p_W[..., :2] - axis_p[:, None]
+    a_W = np.einsum("tiab,tib->tia", kin.R_WS, kin.acc_S) + GRAVITY_W
+    # centripetal magnitude w^2 r with r up to ~0.7 m: ~6 m/s^2; closed form to 1e-9
+    assert np.abs(w * w * np.linalg.norm(r, axis=-1)).max() > 5.0
+    np.testing.assert_allclose(a_W[..., :2], -w * w * r, atol=1e-9)
+    np.testing.assert_allclose(a_W[..., 2], 0.0, atol=1e-9)
+    gyr_expected = np.einsum("tiab,a->tib", kin.R_WS, np.array([0.0, 0.0, w]))
+    np.testing.assert_allclose(kin.gyr_S, gyr_expected, atol=1e-10)
+
+
+def test_constant_acceleration_exact_including_ends(humanoid):
+    T, fps, a = 20, 100.0, np.array([1.5, -0.5, 0.8])
+    q, _ = _still(T)
+    t = np.arange(T) / fps
+    tr = 0.5 * a * t[:, None] ** 2 + np.array([0.3, 0.1, 0.0]) * t[:, None]
+    kin = play(humanoid, MotionClip("accel", q, tr, fps))
+    f_W = np.einsum("tiab,tib->tia", kin.R_WS, kin.acc_S)
+    np.testing.assert_allclose(f_W, np.broadcast_to(a - GRAVITY_W, f_W.shape), atol=1e-9)
+
+
+def test_procedural_clip_matches_finite_differences(humanoid):
+    """acc_S vs R_WS^T (d2p/dt2 - g) and gyr_S vs d/dt of R_WS, both by central differences.
+
+    Tolerance: both sides are O(dt^2) approximations of the same motion; for this clip the
+    difference stays below 0.05 m/s^2 (limb accelerations reach ~10 m/s^2) and 2e-3 rad/s.
+    """
+    clip = smooth_test_clip()
+    kin = play(humanoid, clip)
+    dt = 1.0 / clip.fps
+    p = kin.p_W
+    a_fd = (p[2:] - 2 * p[1:-1] + p[:-2]) / dt**2
+    f_fd = np.einsum("tiba,tib->tia", kin.R_WS[1:-1], a_fd - GRAVITY_W)
+    err = np.abs(kin.acc_S[1:-1] - f_fd)
+    assert np.abs(a_fd).max() > 5.0, "the clip must actually accelerate"
+    assert err.max() < 0.05, err.max()
+    w_fd = angular_velocity_from_rotations(kin.R_WS, dt, frame="body")
+    assert np.abs(w_fd).max() > 2.0
+    assert np.abs(kin.gyr_S[1:-1] - w_fd[1:-1]).max() < 2e-3
+
+
+def test_site_positions_equal_numpy_forward_kinematics(humanoid):
+    clip = smooth_test_clip(1.0)
+    kin = play(humanoid, clip)
+    R_W, p_W = humanoid.skeleton.forward_kinematics(clip.joint_R, clip.trans)
+    np.testing.assert_allclose(kin.joint_p_W, p_W, atol=1e-9)
+    np.testing.assert_allclose(kin.joint_R_W, R_W, atol=1e-9)
+    j = np.array(IMU_JOINTS)
+    site = p_W[:, j] + np.einsum("tiab,ib->tia", R_W[:, j], humanoid.p_B)
+    np.testing.assert_allclose(kin.p_W, site, atol=1e-9)
+    R_WS = R_W[:, j] @ np.swapaxes(humanoid.R_SB, -1, -2)
+    np.testing.assert_allclose(kin.R_WS, R_WS, atol=1e-9)
+
+
+def test_differentiate_qpos_equals_mujoco(humanoid):
+    rng = np.random.default_rng(3)
+    T = 12
+    q = rotvec_to_quat(rng.normal(0, 1.0, (T, NUM_JOINTS, 3)))
+    q[rng.random((T, NUM_JOINTS)) < 0.3] *= -1  # sign flips must not matter
+    qpos = humanoid.qpos_from_clip(q, rng.normal(size=(T, 3)))
+    v = differentiate_qpos(humanoid, qpos, 0.01)
+    ref = np.empty_like(v)
+    for i in range(T - 1):
+        mujoco.mj_differentiatePos(humanoid.model, ref[i], 0.01, qpos[i], qpos[i + 1])
+    np.testing.assert_allclose(v, ref, atol=1e-9)
+
+
+def test_central_differences_of_a_parabola():
+    t = np.arange(7) * 0.1
+    x = (1.0 + 2.0 * t + 3.0 * t**2)[:, None]
+    v_half = np.diff(x, axis=0) / 0.1
+    qvel, qacc = central_qvel_qacc(v_half, 0.1)
+    np.testing.assert_allclose(qvel[:, 0], 2.0 + 6.0 * t, atol=1e-12)
+    np.testing.assert_allclose(qacc[:, 0], 6.0, atol=1e-9)
+
+
+def test_smoothing_reduces_jitter_and_keeps_truth_consistent(humanoid):
+    clip = smooth_test_clip(2.0)
+    rng = np.random.default_rng(0)
+    jit_q = clip.joint_q.copy()
+    wobble = rotvec_to_quat(rng.normal(0, 0.01, (clip.num_frames, 3)))
+    jit_q[:, 18] = quat_multiply(jit_q[:, 18], wobble)
+    jit = MotionClip("jitter", jit_q, clip.trans + rng.normal(0, 1e-3, clip.trans.shape), clip.fps)
+    raw = play(humanoid, jit)
+    smooth = play(humanoid, jit, smooth_s=0.03)
+    rough = np.abs(np.diff(raw.acc_S, axis=0)).mean()
+    assert np.abs(np.diff(smooth.acc_S, axis=0)).mean() < 0.2 * rough
+    # the smoothed truth is the motion the sensors saw
+    jq, tr = smooth_clip_arrays(jit.joint_q, jit.trans, jit.fps, 0.03)
+    _, p_W = humanoid.skeleton.forward_kinematics(MotionClip("s", jq, tr, jit.fps).joint_R, tr)
+    np.testing.assert_allclose(smooth.joint_p_W, p_W, atol=1e-9)
+    # without smoothing, playback does not alter the clip
+    R_raw, _ = humanoid.skeleton.forward_kinematics(jit.joint_R, jit.trans)
+    np.testing.assert_allclose(raw.joint_R_W, R_raw, atol=1e-9)
+
+
+def test_accelerometer_is_fresh_every_frame(humanoid):
+    """The flg_rnepost trap: each frame's acceleration must come from that frame's qacc."""
+    T, fps = 30, 100.0
+    q, _ = _still(T)
+    t = np.arange(T) / fps
+    tr = np.zeros((T, 3))
+    tr[:, 0] = 0.05 * np.sin(2 * np.pi * 3 * t)
+    kin = play(humanoid, MotionClip("shake", q, tr, fps))
+    f_W = np.einsum("tiab,tib->tia", kin.R_WS, kin.acc_S)[:, :, 0]
+    a_fd = (tr[2:, 0] - 2 * tr[1:-1, 0] + tr[:-2, 0]) * fps**2
+    np.testing.assert_allclose(f_W[1:-1], np.broadcast_to(a_fd[:, None], (T - 2, 6)), atol=1e-9)
+    assert len(np.unique(f_W[:, 0].round(6))) > T // 2

@@ -1,0 +1,175 @@
+"""Sensor error models: each error's statistics, saturation, quantisation, seeding, config."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from magshield.sim.sensors import (
+    SENSOR_PRESETS,
+    InertialErrors,
+    MagErrors,
+    SensorModel,
+    SensorModelError,
+    get_sensor_model,
+)
+
+EARTH_T = 50e-6
+
+
+def _static(T):
+    acc = np.broadcast_to([0.0, 0.0, 9.81], (T, 6, 3)).copy()
+    gyr = np.broadcast_to([0.1, -0.2, 0.3], (T, 6, 3)).copy()
+    mag = np.broadcast_to([0.5, 0.0, -0.866], (T, 6, 3)).copy()
+    return acc, gyr, mag
+
+
+def test_ideal_is_exact_identity():
+    acc, gyr, mag = _static(50)
+    a, g, m, flags = SENSOR_PRESETS["ideal"].apply(acc, gyr, mag, 100.0, 0, EARTH_T)
+    np.testing.assert_array_equal(a, acc)
+    np.testing.assert_array_equal(g, gyr)
+    np.testing.assert_array_equal(m, mag)
+    assert set(flags) == {"saturated_acc", "saturated_gyr", "saturated_mag"}
+    assert not any(f.any() for f in flags.values())
+
+
+def test_white_noise_std_follows_density():
+    T, rate = 4000, 100.0
+    acc, gyr, mag = _static(T)
+    model = SensorModel(name="n", gyr=InertialErrors(noise_density=0.01),
+                        mag=MagErrors(noise_std=0.5e-6))
+    _, g, m, _ = model.apply(acc, gyr, mag, rate, 1, EARTH_T)
+    assert np.std(g - gyr) == pytest.approx(0.01 * math.sqrt(rate), rel=0.02)
+    assert np.std(m - mag) == pytest.approx(0.5e-6 / EARTH_T, rel=0.02)
+    assert abs(np.mean(g - gyr)) < 0.01
+
+
+def test_bias_random_walk_variance_grows_linearly():
+    T, rate, K = 1000, 100.0, 0.02
+    acc, gyr, mag = _static(T)
+    reps = [SensorModel(gyr=InertialErrors(bias_walk=K)).apply(acc, gyr, mag, rate, s, EARTH_T)[1]
+            for s in range(20)]
+    err = np.stack(reps) - gyr  # (20, T, 6, 3)
+    t_end = (T - 1) / rate
+    assert np.var(err[:, -1]) == pytest.approx(K * K * t_end, rel=0.15)
+    assert np.var(err[:, T // 4]) < 0.4 * np.var(err[:, -1])
+    np.testing.assert_array_equal(err[:, 0], 0.0)
+
+
+def test_constant_bias_scale_and_misalignment():
+    T = 10
+    acc, gyr, mag = _static(T)
+    a, _, _, _ = SensorModel(acc=InertialErrors(bias_std=0.1)).apply(acc, gyr, mag, 100.0, 4,
+                                                                       EARTH_T)
+    b = a - acc
+    np.testing.assert_allclose(b, np.broadcast_to(b[0], b.shape))  # constant over time
+    assert np.std(b[0]) > 0.02
+    # scale + misalignment is a fixed linear map per IMU: rotate the input, the map stays
+    model = SensorModel(acc=InertialErrors(scale_std=0.01, misalign_std=0.01))
+    x1 = np.random.default_rng(0).normal(size=(T, 6, 3))
+    y1 = model.apply(x1, gyr, mag, 100.0, 9, EARTH_T)[0]
+    y2 = model.apply(2 * x1, gyr, mag, 100.0, 9, EARTH_T)[0]
+    np.testing.assert_allclose(y2, 2 * y1, atol=1e-12)
+    assert 1e-4 < np.abs(y1 - x1).max() < 0.2
+
+
+def test_soft_and_hard_iron():
+    T = 5
+    acc, gyr, mag = _static(T)
+    m = SensorModel(mag=MagErrors(hard_iron_std=5e-6)).apply(acc, gyr, mag, 100.0, 2, EARTH_T)[2]
+    h = m - mag
+    np.testing.assert_allclose(h, np.broadcast_to(h[0], h.shape))
+    assert 0.02 < np.abs(h).max() < 0.6  # 5 uT / 50 uT = 0.1 per sigma
+    m = SensorModel(mag=MagErrors(soft_iron_std=0.05)).apply(acc, gyr, -mag, 100.0, 2, EARTH_T)[2]
+    m2 = SensorModel(mag=MagErrors(soft_iron_std=0.05)).apply(acc, gyr, mag, 100.0, 2, EARTH_T)[2]
+    np.testing.assert_allclose(m, -m2, atol=1e-15)  # linear, no offset
+    assert np.abs(m2 - mag).max() > 1e-3
+
+
+def test_saturation_and_quantisation():
+    T = 20
+    acc, gyr, mag = _static(T)
+    gyr[5, 2, 1] = 50.0  # a hard knock beyond the range
+    gyr[6, 3, 0] = -50.0
+    model = SensorModel(gyr=InertialErrors(range=2000 * math.pi / 180, resolution=1e-3),
+                        mag=MagErrors(range=40e-6, resolution=0.15e-6))
+    _, g, m, flags = model.apply(acc, gyr, mag, 100.0, 0, EARTH_T)
+    lim = 2000 * math.pi / 180
+    assert flags["saturated_gyr"].sum() == 2
+    assert flags["saturated_gyr"][5, 2, 1] and flags["saturated_gyr"][6, 3, 0]
+    assert g[5, 2, 1] == pytest.approx(lim, abs=1e-3)
+    assert g[6, 3, 0] == pytest.approx(-lim, abs=1e-3)
+    np.testing.assert_allclose(g / 1e-3, np.round(g / 1e-3), atol=1e-6)
+    assert np.abs(g - np.clip(gyr, -lim, lim)).max() <= 0.5e-3 + 1e-12
+    # mag range 40 uT < |0.866 * 50 uT| on z: saturated, clipped to 0.8 in normalised units
+    assert flags["saturated_mag"][..., 2].all() and not flags["saturated_mag"][..., :2].any()
+    np.testing.assert_allclose(m[..., 2], -0.8, atol=0.15e-6 / EARTH_T)
+
+
+def test_seeded_and_components_independent():
+    acc, gyr, mag = _static(100)
+    cons = SENSOR_PRESETS["consumer"]
+    r1 = cons.apply(acc, gyr, mag, 100.0, 5, EARTH_T)
+    r2 = cons.apply(acc, gyr, mag, 100.0, np.random.default_rng(5), EARTH_T)
+    r3 = cons.apply(acc, gyr, mag, 100.0, 6, EARTH_T)
+    for x, y in zip(r1[:3], r2[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(r1[1], r3[1])
+    # switching the accelerometer noise off leaves the gyro's draws untouched
+    quiet = SensorModel(name="q", acc=InertialErrors(), gyr=cons.gyr, mag=cons.mag)
+    r4 = quiet.apply(acc, gyr, mag, 100.0, 5, EARTH_T)
+    np.testing.assert_array_equal(r4[1], r1[1])
+    np.testing.assert_array_equal(r4[2], r1[2])
+
+
+def test_presets_cite_datasheet_figures():
+    c, x = SENSOR_PRESETS["consumer"], SENSOR_PRESETS["mocap"]
+    deg = math.pi / 180
+    assert c.gyr.noise_density == pytest.approx(0.015 * deg)
+    assert c.acc.noise_density == pytest.approx(230e-6 * 9.81)
+    assert c.mag.resolution == pytest.approx(0.15e-6) and c.mag.range == pytest.approx(4900e-6)
+    assert c.acc.range == pytest.approx(16 * 9.81) and c.gyr.range == pytest.approx(2000 * deg)
+    assert x.gyr.noise_density == pytest.approx(0.007 * deg)
+    assert x.acc.noise_density == pytest.approx(60e-6 * 9.81)
+    assert x.mag.noise_std == pytest.approx(0.05e-6)
+    assert x.gyr.noise_density < c.gyr.noise_density and x.acc.noise_density < c.acc.noise_density
+    assert SENSOR_PRESETS["ideal"].is_ideal and not c.is_ideal
+
+
+def test_config_dict_toml_json(tmp_path):
+    m = get_sensor_model({"preset": "consumer", "name": "noisy", "gyr": {"noise_density": 1e-3}})
+    assert m.name == "noisy" and m.gyr.noise_density == 1e-3
+    assert m.acc == SENSOR_PRESETS["consumer"].acc
+    # round trip through JSON (infinite ranges become null)
+    d = SENSOR_PRESETS["mocap"].to_dict()
+    again = SensorModel.from_dict(json.loads(json.dumps(d)))
+    assert again == SENSOR_PRESETS["mocap"]
+    assert SensorModel.from_dict(json.loads(json.dumps(SENSOR_PRESETS["ideal"].to_dict()))) \
+        == SENSOR_PRESETS["ideal"]
+    f = tmp_path / "imu.toml"
+    f.write_text('preset = "mocap"\n[mag]\nhard_iron_std = 2e-6\n')
+    m = get_sensor_model(f)
+    assert m.name == "imu" and m.mag.hard_iron_std == 2e-6  # named after its file
+    j = tmp_path / "imu.json"
+    j.write_text(json.dumps({"acc": {"bias_std": 0.05}}))
+    assert get_sensor_model(str(j)).acc.bias_std == 0.05 and get_sensor_model(str(j)).name == "imu"
+
+
+def test_config_errors_name_the_problem(tmp_path):
+    with pytest.raises(SensorModelError, match="noise_dens"):
+        get_sensor_model({"gyr": {"noise_dens": 1.0}})
+    with pytest.raises(SensorModelError, match="bias_std"):
+        get_sensor_model({"acc": {"bias_std": -1.0}})
+    with pytest.raises(SensorModelError, match="'cheap'"):
+        get_sensor_model("cheap")
+    with pytest.raises(SensorModelError, match="'fancy'"):
+        get_sensor_model({"preset": "fancy"})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gyr\n")
+    with pytest.raises(SensorModelError, match="bad.toml"):
+        get_sensor_model(bad)
+    with pytest.raises(ValueError, match="mag_S"):
+        SENSOR_PRESETS["ideal"].apply(np.zeros((3, 6, 3)), np.zeros((3, 6, 3)),
+                                      np.zeros((3, 5, 3)), 100.0, 0, EARTH_T)
