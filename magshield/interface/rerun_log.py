@@ -176,10 +176,18 @@ def _log_scene(stream: rr.RecordingStream, scene: Any, p_W: np.ndarray | None) -
             # Rooms span x, y in [-L/2, L/2] around the origin, z in [0, H].
             stream.log("world/room", rr.Boxes3D(
                 centers=[[0.0, 0.0, size[2] / 2]], half_sizes=[size / 2],
-                colors=[(120, 120, 120)], fill_mode="line"), static=True)
+                colors=[(120, 120, 120)], fill_mode=rr.components.FillMode.MajorWireframe),
+                static=True)
     sources = list(_attr(scene, "sources", default=()) or ())
-    for k, src in enumerate(sources):
+    explicit = list(_attr(scene, "explicit_sources", default=sources) or ())
+    for k, src in enumerate(explicit):
         _log_source(stream, k, src)
+    # Generated dipoles (rebar grids, steel clutter) can be hundreds: one points entity.
+    made = [s for s in sources if all(s is not e for e in explicit)]
+    if made:
+        pos = np.array([np.asarray(s.geometry()["position_m"], dtype=float) for s in made])
+        stream.log("world/room/sources/generated", rr.Points3D(
+            pos, radii=[0.02], colors=[(170, 90, 90)]), static=True)
     field = getattr(scene, "field_W", None)
     if field is None or p_W is None:
         return
@@ -192,14 +200,20 @@ def _log_scene(stream: rr.RecordingStream, scene: Any, p_W: np.ndarray | None) -
                                 indexing="ij"), -1).reshape(-1, 3)
     earth = np.asarray(_attr(scene, "earth_field_W", default=np.zeros(3)), dtype=float)
     # Leave out grid points inside or right beside a source (the field is not defined there).
-    for src in sources:
+    for src in explicit:
         if hasattr(src, "near_mask"):
             grid = grid[~np.asarray(src.near_mask(grid, 0.03), dtype=bool).reshape(-1)]
     if len(grid) == 0:
         return
     try:
-        B = np.asarray(field(grid), dtype=float)
+        if hasattr(scene, "field_W_masked"):
+            B, near = scene.field_W_masked(grid)
+            grid, B = grid[~near], np.asarray(B, dtype=float)[~near]
+        else:
+            B = np.asarray(field(grid), dtype=float)
     except Exception:  # noqa: BLE001 - a field that cannot be drawn must not stop the log
+        return
+    if len(grid) == 0:
         return
     e_mag = max(float(np.linalg.norm(earth)), 1e-12)
     dB = B - earth
