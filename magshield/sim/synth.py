@@ -288,6 +288,8 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
     """
     from ..interface.progress import progress
 
+    if cfg.clips != "builtin":
+        _clip_files(cfg.clips)  # fail here, naming the folder, not inside a worker
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mpath = out_dir / MANIFEST_NAME

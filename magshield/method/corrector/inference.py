@@ -222,7 +222,37 @@ def correct_readings(
     )
 
 
+_CACHE: dict[str, YawCorrector] = {}
+
+
+def get_corrector(weights: str | os.PathLike | None = None) -> YawCorrector:
+    """Load (once per process) the corrector at ``weights`` (None = the shipped weights)."""
+    key = str(weights) if weights is not None else ""
+    if key not in _CACHE:
+        _CACHE[key] = YawCorrector.load(weights)
+    return _CACHE[key]
+
+
+def run_magshield(rec: Any, params: dict[str, Any] | None = None, pose_source: Any = None
+                  ) -> Readings:
+    """The full method: detector (k = 3) + ESKF, then the weighted neural yaw correction.
+
+    rec: a Recording (only raw keys and ``calib_R_SB`` are read); params: the detector/filter
+    parameters as for ``run_method(rec, "detector", params=...)``, plus an optional
+    ``"corrector"`` dict of :class:`CorrectorParams` keys. Returns Readings with
+    ``yaw_correction`` (T, 5), ``delta`` (T, 5) and ``weight`` (T,).
+    """
+    from ..pipeline import run_method
+
+    params = dict(params or {})
+    corr_params = CorrectorParams.from_dict(params.pop("corrector", None))
+    base = run_method(rec, "detector", params=params or None, pose_source=pose_source)
+    corrector = get_corrector(corr_params.weights)
+    R_SB = rec.extras.get("calib_R_SB") if hasattr(rec, "extras") else None
+    return correct_readings(base, corrector, rec.rate_hz, R_SB=R_SB, params=corr_params)
+
+
 __all__ = [
     "CheckpointError", "CorrectorParams", "CorrectorStream", "StreamingCorrector",
-    "YawCorrector", "correct_readings",
+    "YawCorrector", "correct_readings", "get_corrector", "run_magshield",
 ]
