@@ -1,0 +1,113 @@
+"""Play a motion clip on the MuJoCo humanoid through a magnetic scene and write a Recording (.npz).
+
+Six virtual IMUs (forearms, lower legs, head, pelvis) measure specific force, angular rate and
+the magnetic field (Earth field plus the scene's magnets, normalised by the Earth-field
+magnitude), corrupted by a sensor error model; the file also holds the full truth (true_* keys).
+
+examples:
+  magshield simulate --clip walk_turns --scene office --sensor consumer --out rec.npz
+  magshield simulate --clip walk_turns --duration 10 --seed 3 --perturb-placement --out aug.npz
+  magshield simulate --clip ~/amass/01_01_poses.npz --smpl-dir ~/smpl --smooth-s 0.02 --out a.npz
+  magshield simulate --clip walk --sensor my_imu.toml --rate-hz 60 --out rec60.npz
+
+--clip takes a built-in name (see 'magshield clips'), an AMASS .npz or a .bvh file.
+--scene takes a shipped scene name (see 'magshield scenes') or a scene .toml; default: clean
+(Earth field only). --sensor takes a preset (ideal, consumer, mocap) or a .toml/.json file, e.g.
+  preset = "consumer"
+  [gyr]
+  noise_density = 5e-4   # rad/s/sqrt(Hz)
+The same arguments and --seed give a bit-identical file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--clip", default=None,
+                        help="built-in clip name, AMASS .npz or .bvh (default: the built-in "
+                             "default clip)")
+    parser.add_argument("--scene", default=None,
+                        help="scene name or .toml (default: clean, Earth field only)")
+    parser.add_argument("--sensor", default="ideal",
+                        help="sensor preset (ideal, consumer, mocap) or .toml/.json (default: "
+                             "ideal)")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="sensor rate (default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for everything random")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="clip length in seconds (built-in clips are generated this long, "
+                             "files are cut)")
+    parser.add_argument("--height-m", type=float, default=None,
+                        help="stature of the default skeleton, m (default 1.75)")
+    parser.add_argument("--smpl-dir", default=None,
+                        help="folder with your SMPL model files: skeleton from the clip's betas")
+    parser.add_argument("--perturb-placement", action="store_true",
+                        help="seeded random IMU placement and mounting (data augmentation)")
+    parser.add_argument("--smooth-s", type=float, default=0.0,
+                        help="Gaussian smoothing of the motion, sigma in s (captured clips)")
+    parser.add_argument("--out", required=True, help="output Recording .npz")
+
+
+def _load_clip(name: str | None, duration: float | None, seed: int, rate_hz: float):
+    from magshield.sim import clips
+
+    if name is None:
+        name = clips.DEFAULT_CLIP
+    builtin = {c.name for c in clips.list_clips()}
+    if name in builtin:
+        return clips.make_clip(name, duration_s=duration, seed=seed, fps=rate_hz)
+    clip = clips.load_clip(name, seed=seed)
+    if duration is not None:
+        n = int(round(duration * clip.fps)) + 1
+        if n < clip.num_frames:
+            from magshield.sim.clip import MotionClip
+
+            clip = MotionClip(name=clip.name, joint_q=clip.joint_q[:n], trans=clip.trans[:n],
+                              fps=clip.fps, betas=clip.betas, gender=clip.gender,
+                              source=clip.source, meta=clip.meta)
+    return clip
+
+
+def run(args: argparse.Namespace) -> int:
+    from magshield.sim.simulate import simulate
+    from magshield.skeleton import default_skeleton
+
+    if args.duration is not None and args.duration <= 0:
+        raise SystemExit(f"magshield simulate: --duration must be > 0, got {args.duration}")
+    if args.height_m is not None and args.smpl_dir is not None:
+        raise SystemExit("magshield simulate: give --height-m or --smpl-dir, not both")
+    t0 = time.perf_counter()
+    clip = _load_clip(args.clip, args.duration, args.seed, args.rate_hz)
+    skeleton = default_skeleton(args.height_m) if args.height_m is not None else None
+    rec = simulate(clip, scene=args.scene, sensor=args.sensor, rate_hz=args.rate_hz,
+                   seed=args.seed, skeleton=skeleton, perturb_placement=args.perturb_placement,
+                   show_progress=True, smpl_dir=args.smpl_dir, smooth_s=args.smooth_s)
+    out = rec.save(Path(args.out))
+    wall = time.perf_counter() - t0
+    dur = float(rec.t[-1] - rec.t[0])
+    norm = np.linalg.norm(rec.mag_S, axis=-1)
+    lines = [
+        f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {rec.num_frames} frames, "
+        f"{dur:.1f} s at {rec.rate_hz:g} Hz, 6 IMUs",
+        f"  clip {rec.meta['clip']}, scene {rec.meta['scene']}, sensor {rec.meta['sensor']}, "
+        f"seed {rec.meta['seed']}, skeleton {rec.meta['skeleton']['source']}"
+        + (", perturbed placement" if rec.meta["placement"]["perturbed"] else ""),
+        f"  |m| range {norm.min():.3f} .. {norm.max():.3f} (1 = Earth field, "
+        f"{rec.earth_field_T * 1e6:.1f} uT)",
+    ]
+    if "true_disturbed" in rec.truth:
+        frac = np.asarray(rec.truth["true_disturbed"]).mean(axis=0)
+        lines.append("  disturbed time per IMU: " + ", ".join(
+            f"{n} {100 * f:.0f}%" for n, f in zip(rec.imu_names, frac, strict=True)))
+    sat = {k[len("saturated_"):]: int(np.asarray(v).any(axis=-1).sum())
+           for k, v in rec.extras.items() if k.startswith("saturated_")}
+    if any(sat.values()):
+        lines.append("  saturated samples: " + ", ".join(f"{k} {v}" for k, v in sat.items()))
+    lines.append(f"  took {wall:.2f} s ({dur / max(wall, 1e-9):.0f}x real time)")
+    print("\n".join(lines))
+    return 0
