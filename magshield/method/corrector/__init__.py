@@ -18,3 +18,20 @@ __all__ = [
     "corrector_features", "corrector_labels", "corrector_weight", "relative_yaw_labels",
     "weight_step", "yaw_errors",
 ]
+
+
+def _magshield_method(rec, *, params=None, pose_source=None):
+    """``run_method(rec, "magshield")``: detector + ESKF + weighted neural yaw correction."""
+    from .inference import run_magshield
+
+    return run_magshield(rec, params=params, pose_source=pose_source)
+
+
+def _register() -> None:
+    # The pipeline imports this package when asked for "magshield"; importing it registers.
+    from ..pipeline import register_method
+
+    register_method("magshield", _magshield_method)
+
+
+_register()
