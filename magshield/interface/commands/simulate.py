@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smooth-s", type=float, default=0.0,
                         help="Gaussian smoothing of the motion, sigma in s (captured clips)")
     parser.add_argument("--out", required=True, help="output Recording .npz")
+    parser.add_argument("--rrd", default=None, metavar="PATH",
+                        help="also write a rerun recording (.rrd) of it (magshield view PATH)")
 
 
 def _load_clip(name: str | None, duration: float | None, seed: int, rate_hz: float):
@@ -109,5 +111,9 @@ def run(args: argparse.Namespace) -> int:
     if any(sat.values()):
         lines.append("  saturated samples: " + ", ".join(f"{k} {v}" for k, v in sat.items()))
     lines.append(f"  took {wall:.2f} s ({dur / max(wall, 1e-9):.0f}x real time)")
+    if args.rrd:
+        from magshield.interface.rerun_log import log_recording
+
+        lines.append(f"  rerun recording: {log_recording(rec, args.rrd, scene=args.scene)}")
     print("\n".join(lines))
     return 0
