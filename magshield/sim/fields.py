@@ -161,6 +161,8 @@ class Source:
     positive: ClassVar[tuple[str, ...]] = ()
 
     label: str = ""
+    #: Free text: what the source stands for and where its strength figure comes from.
+    note: str = ""
 
     # --- geometry ---------------------------------------------------------------------------
     @property

@@ -1,0 +1,243 @@
+"""Scenes: shipped files load, stay finite, round-trip through TOML; validation; truth labels."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from magshield.constants import EPS_MAG
+from magshield.rotations import R_WG_from_earth_field, relative_yaw, rot_z
+from magshield.sim.disturbance import disturbance_truth
+from magshield.sim.fields import DipoleSource, FieldError
+from magshield.sim.scenes import (
+    Scene,
+    SceneError,
+    list_scenes,
+    load_scene,
+    scene_from_toml,
+    scene_names,
+)
+
+REQUIRED = {"clean", "office", "kitchen", "lab_bench", "server_room", "rebar_floor", "car_cabin",
+            "norm_preserving"}
+
+
+def test_at_least_the_required_scenes_ship_with_descriptions():
+    names = set(scene_names())
+    assert REQUIRED <= names and len(names) >= 8
+    for s in list_scenes():
+        assert len(s.description) > 200, f"{s.name}: describe what it does to a magnetometer"
+        assert s.path is not None and s.path.endswith(f"{s.name}.toml")
+        for src in s.explicit_sources:
+            assert src.label, f"{s.name}: every source has a label"
+
+
+@pytest.mark.parametrize("name", sorted(REQUIRED))
+def test_shipped_scene_finite_inside_room_and_round_trips(name):
+    s = load_scene(name)
+    # Finite everywhere inside the room, except within the clearance of a source.
+    lo, hi = s.room_bounds_m
+    axes = [np.linspace(lo[i] + 0.01, hi[i] - 0.01, n) for i, n in enumerate((25, 15, 6))]
+    p = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    B, near = s.field_W_masked(p)
+    assert np.all(np.isfinite(B[~near]))
+    assert near.mean() < 0.02
+    assert np.all(np.isnan(B[near]))
+    # TOML round trip: an equal scene with the same field.
+    back = scene_from_toml(s.to_toml(), "roundtrip.toml")
+    assert back == s
+    assert back.to_toml() == s.to_toml()
+    ok = p[~near][:500]
+    np.testing.assert_array_equal(back.field_W(ok), s.field_W(ok))
+
+
+def test_clean_scene_is_the_earth_field_exactly():
+    s = load_scene("clean")
+    p = np.random.default_rng(0).uniform([-10, -5, 0], [10, 5, 3], (1000, 3))
+    B = s.field_W(p)
+    assert np.array_equal(B, np.broadcast_to(s.earth_field_W, B.shape))
+    d = disturbance_truth(B, s.earth_field_W)
+    np.testing.assert_allclose(d["true_norm_ratio"], 1.0, rtol=0, atol=1e-15)
+    assert not d["true_disturbed"].any()
+
+
+def test_earth_field_formula():
+    s = Scene(name="x", earth_magnitude_T=48e-6, inclination_deg=65.0, declination_deg=10.0)
+    I, D = math.radians(65.0), math.radians(10.0)
+    np.testing.assert_allclose(
+        s.earth_field_W,
+        48e-6 * np.array([math.cos(I) * math.cos(D), math.cos(I) * math.sin(D), -math.sin(I)]),
+    )
+    assert s.earth_field_W[2] < 0  # positive inclination points below the horizon
+
+
+def test_office_disturbs_forearms_and_shins_near_the_desk_only():
+    s = load_scene("office")
+    xs = np.linspace(1.0, 2.6, 33)
+    for z in (0.35, 0.9):  # shin, forearm
+        near_desk = np.stack([xs, np.full_like(xs, 0.3), np.full_like(xs, z)], -1)
+        r = s.disturbance(near_desk)["true_norm_ratio"]
+        assert np.max(np.abs(r - 1)) > EPS_MAG, z
+    # Walking past along y = 0 the left forearm's field turns by > 10 deg with |m| - 1 < 15 %.
+    arm = np.stack([xs, np.full_like(xs, 0.2), np.full_like(xs, 0.9)], -1)
+    d = s.disturbance(arm)
+    assert np.max(np.abs(np.degrees(d["true_heading_dev"]))) > 10
+    assert np.max(np.abs(d["true_norm_ratio"] - 1)) < EPS_MAG
+    far = np.stack([np.linspace(-8, -1, 20), np.zeros(20), np.full(20, 1.0)], -1)
+    assert np.max(np.abs(s.disturbance(far)["true_norm_ratio"] - 1)) < 0.01
+
+
+def test_norm_preserving_keeps_norm_within_5_percent_and_turns_heading():
+    s = load_scene("norm_preserving")
+    g = np.meshgrid(np.linspace(-10, 10, 41), np.linspace(-3, 3, 13), np.linspace(0.1, 2.0, 6),
+                    indexing="ij")
+    p = np.stack(g, -1).reshape(-1, 3)
+    d = s.disturbance(p)
+    assert np.all(np.abs(d["true_norm_ratio"] - 1) < 0.05)
+    heading_deg = np.degrees(d["true_heading_dev"])
+    assert heading_deg.min() > 20 and heading_deg.max() < 40
+    assert d["true_disturbed"].all()  # the angle criterion sees what the norm cannot
+
+
+def test_rebar_floor_strong_at_ankles_weak_at_head():
+    s = load_scene("rebar_floor")
+    xs = np.linspace(-6, 6, 121)
+
+    def dev(z: float) -> np.ndarray:
+        p = np.stack([xs, np.zeros_like(xs), np.full_like(xs, z)], -1)
+        return np.abs(s.disturbance(p)["true_norm_ratio"] - 1)
+
+    ankle, hip, head = dev(0.1), dev(0.9), dev(1.7)
+    assert np.percentile(ankle, 90) > EPS_MAG
+    assert np.max(hip) < 0.05 and np.max(head) < 0.02
+    assert np.median(ankle) > 10 * np.median(head)
+
+
+def test_height_summary_reports_strongest_spot():
+    rows = load_scene("office").height_summary(step_m=0.2)
+    assert [r["height_m"] for r in rows] == [0.1, 0.9, 1.7]
+    assert rows[1]["max_norm_dev"] > rows[2]["max_norm_dev"]
+    x, y = rows[1]["max_norm_dev_at_m"]
+    assert 0.8 < x < 2.8 and 0.0 < y < 1.5  # at the desk
+
+
+GOOD = """
+name = "t"
+description = "test"
+[room]
+size_m = [4.0, 4.0, 3.0]
+[[sources]]
+type = "cuboid"
+label = "speaker"
+position_m = [1.0, 0.5, 0.8]
+dimension_m = [0.05, 0.05, 0.02]
+polarization_T = [0.0, 0.0, 1.2]
+"""
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("position_m = [1.0, 0.5, 0.8]", "position = [1.0, 0.5, 0.8]", "'position' has no unit"),
+        ("dimension_m = [0.05, 0.05, 0.02]", "dimension_m = [0.05, 0.05]", "list of 3"),
+        ("dimension_m = [0.05, 0.05, 0.02]", "dimension_m = [0.05, -0.05, 0.02]", "> 0"),
+        ("position_m = [1.0, 0.5, 0.8]", "position_m = [9.0, 0.5, 0.8]", "outside the room"),
+        ('label = "speaker"', 'label = "speaker"\ncolour = "red"', "unknown key 'colour'"),
+        ('type = "cuboid"', 'type = "cube"', "key 'type'"),
+        ("polarization_T = [0.0, 0.0, 1.2]", "polarization_T = [0.0, 0.0, nan]", "finite"),
+        ("polarization_T = [0.0, 0.0, 1.2]", "", "missing key"),
+    ],
+)
+def test_validation_names_file_source_and_key(old, new, message):
+    text = GOOD.replace(old, new)
+    with pytest.raises(SceneError) as e:
+        scene_from_toml(text, "rooms/t.toml")
+    msg = str(e.value)
+    assert "rooms/t.toml" in msg and message in msg
+    if "key 'type'" not in message:
+        assert "source #0 'speaker'" in msg
+
+
+def test_validation_top_level_and_tables(tmp_path):
+    with pytest.raises(SceneError, match="unknown top-level key 'rooms'"):
+        scene_from_toml(GOOD.replace("[room]", "[rooms]"), "x.toml")
+    with pytest.raises(SceneError, match=r"\[earth\]: key 'magnitude' has no unit"):
+        scene_from_toml(GOOD + "[earth]\nmagnitude = 50.0\n", "x.toml")
+    with pytest.raises(SceneError, match="not valid TOML"):
+        scene_from_toml("name = ", "x.toml")
+    with pytest.raises(SceneError, match="unknown scene 'nope'"):
+        load_scene("nope")
+    p = tmp_path / "mine.toml"
+    p.write_text(GOOD)
+    assert load_scene(p).name == "t" and load_scene(str(p)).path == str(p)
+
+
+def test_generator_validation_and_seeding():
+    gen = """
+[[generators]]
+type = "dipole_grid"
+label = "rebar"
+size_m = [2.0, 1.0]
+spacing_m = 0.5
+moment_Am2 = [0.0, 0.0, -1.0]
+moment_jitter_Am2 = 0.5
+seed = 3
+"""
+    a = scene_from_toml(GOOD + gen)
+    b = scene_from_toml(GOOD + gen)
+    c = scene_from_toml(GOOD + gen.replace("seed = 3", "seed = 4"))
+    grid = [s for s in a.sources if isinstance(s, DipoleSource)]
+    assert len(grid) == 5 * 3 and all(s.position_m[2] == -0.1 for s in grid)
+    assert a == b and a != c
+    assert a.to_toml().count("[[sources]]") == 1  # generated dipoles are written as the generator
+    with pytest.raises(SceneError, match=r"generator #0 'rebar' \(dipole_grid\): key 'spacing_m'"):
+        scene_from_toml(GOOD + gen.replace("spacing_m = 0.5", "spacing_m = 0.0"), "g.toml")
+    with pytest.raises(SceneError, match="outside the room"):
+        scene_from_toml(GOOD + gen.replace("size_m = [2.0, 1.0]", "size_m = [8.0, 1.0]"))
+
+
+def test_field_error_names_the_source():
+    s = scene_from_toml(GOOD)
+    with pytest.raises(FieldError, match="speaker"):
+        s.field_W(np.array([[1.0, 0.5, 0.8]]))
+    B, near = s.field_W_masked(np.array([[1.0, 0.5, 0.8], [0.0, 0.0, 1.0]]))
+    assert near.tolist() == [True, False] and np.isfinite(B[1]).all()
+
+
+# ---- disturbance truth ---------------------------------------------------------------------
+E = 50e-6 * np.array([0.5, 0.0, -math.sqrt(3) / 2])
+
+
+def test_disturbance_truth_known_cases():
+    B = np.stack([E, 1.1 * E, rot_z(np.radians(20.0)) @ E, rot_z(np.radians(-3.0)) @ E * 1.02])
+    d = disturbance_truth(B[None], E)  # (1, 4)
+    np.testing.assert_allclose(d["true_norm_ratio"][0], [1.0, 1.1, 1.0, 1.02], atol=1e-12)
+    np.testing.assert_allclose(np.degrees(d["true_heading_dev"][0]), [0, 0, 20, -3], atol=1e-9)
+    # Rotating about z by 20 deg turns a 60-deg-inclined field by 2 asin(cos 60 sin 10) = 9.9 deg.
+    expect = 2 * math.degrees(math.asin(0.5 * math.sin(math.radians(10.0))))
+    np.testing.assert_allclose(np.degrees(d["true_field_angle"][0, 2]), expect, atol=1e-9)
+    assert d["true_disturbed"][0].tolist() == [False, True, True, False]
+    assert d["true_disturbed"].dtype == bool
+
+
+def test_heading_dev_sign_matches_filter_heading_error():
+    # A filter that takes the disturbed horizontal field as north reports -heading_dev.
+    B = rot_z(np.radians(25.0)) @ E
+    dev = disturbance_truth(B, E)["true_heading_dev"]
+    R_WS = rot_z(np.radians(40.0))
+    R_WG = R_WG_from_earth_field(E)
+    R_WGbelief = R_WG_from_earth_field(B)
+    R_GS_est = R_WGbelief.T @ R_WS  # what it estimates: orientation against its own north
+    err = relative_yaw(R_WG @ R_GS_est, R_WS)
+    np.testing.assert_allclose(err, -dev, atol=1e-12)
+
+
+def test_disturbance_truth_rejects_bad_input():
+    with pytest.raises(ValueError, match="earth_field_W"):
+        disturbance_truth(np.ones((2, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        disturbance_truth(np.full((2, 3), np.nan), E)
+    out = disturbance_truth(np.tile(E, (7, 6, 1)), E)
+    assert all(v.shape == (7, 6) for v in out.values())
