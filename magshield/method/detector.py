@@ -1,0 +1,86 @@
+"""Magnetic disturbance detectors: the norm test (k = 1) and the pose-aware detector (paper eq. 1).
+
+For IMU i take its k nearest IMUs N(i) by position in the previous frame's estimated pose (itself
+included, distance 0); the magnetometer of i may correct yaw only if every j in N(i) has
+``| |m_S^j| - 1 | < eps_m`` (field normalised by the Earth-field magnitude). k = 1 is the classic
+per-IMU norm test, the paper's baseline. Non-finite samples are never "ok".
+
+Everything is vectorised over leading dimensions (time and/or batch): ``mag_S`` (..., M, 3),
+positions (..., M, 3) -> flags (..., M).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constants import DETECTOR_K, EPS_MAG
+from .eskf import params_from_config
+
+__all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect"]
+
+
+@dataclass
+class DetectorParams:
+    """k: neighbourhood size, itself included (paper 3; 1 = norm baseline); eps_m: tolerance."""
+
+    k: int = DETECTOR_K
+    eps_m: float = EPS_MAG
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ValueError(f"DetectorParams.k must be an integer >= 1, got {self.k!r}")
+        if not (np.isfinite(self.eps_m) and self.eps_m > 0):
+            raise ValueError(f"DetectorParams.eps_m must be > 0, got {self.eps_m!r}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> DetectorParams:
+        return params_from_config(cls, d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def norm_ok(mag_S: np.ndarray, eps_m: float = EPS_MAG) -> np.ndarray:
+    """``| |m| - 1 | < eps_m`` per IMU. mag_S: (..., 3) normalised field -> (...) bool."""
+    mag_S = np.asarray(mag_S, float)
+    nrm = np.sqrt(np.einsum("...i,...i->...", mag_S, mag_S))
+    with np.errstate(invalid="ignore"):
+        return np.abs(nrm - 1.0) < eps_m  # NaN compares False
+
+
+def nearest_neighbours(p: np.ndarray, k: int) -> np.ndarray:
+    """k nearest IMUs (itself first; ties by index): p (..., M, 3) -> indices (..., M, k)."""
+    p = np.asarray(p, float)
+    M = p.shape[-2]
+    if not 1 <= k <= M:
+        raise ValueError(f"k = {k} must be within [1, {M}] (number of IMUs)")
+    d = p[..., :, None, :] - p[..., None, :, :]
+    d2 = np.einsum("...k,...k->...", d, d)
+    d2 = np.where(np.isfinite(d2), d2, np.inf)
+    d2[..., np.arange(M), np.arange(M)] = -1.0  # itself always first
+    return np.argsort(d2, axis=-1, kind="stable")[..., :k]
+
+
+def detect(mag_S: np.ndarray, p_prev: np.ndarray | None = None,
+           params: DetectorParams | None = None) -> np.ndarray:
+    """Flags (..., M) bool: True = the magnetometer may correct yaw (paper eq. 1).
+
+    mag_S: (..., M, 3) normalised field in S. p_prev: (..., M, 3) IMU positions (any frame, m) in
+    the previous frame's estimated pose; needed only when k > 1.
+    """
+    params = params or DetectorParams()
+    ok = norm_ok(mag_S, params.eps_m)
+    if params.k == 1:
+        return ok
+    if p_prev is None:
+        raise ValueError(f"the pose-aware detector (k = {params.k}) needs IMU positions p_prev")
+    p_prev = np.asarray(p_prev, float)
+    if p_prev.shape != np.shape(mag_S):
+        raise ValueError(f"p_prev has shape {p_prev.shape}, expected {np.shape(mag_S)} like mag_S")
+    nbr = nearest_neighbours(p_prev, params.k)  # (..., M, k)
+    ok_b = np.broadcast_to(ok[..., None, :], (*ok.shape, ok.shape[-1]))
+    return np.take_along_axis(ok_b, nbr, axis=-1).all(axis=-1)

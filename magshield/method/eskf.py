@@ -1,0 +1,538 @@
+"""Error-state Kalman filter per IMU (Sola 2017), vectorised over IMUs and a batch of recordings.
+
+Paper section 4.1. Nominal state per IMU: orientation ``R_GS`` (sensor to the filter's global
+frame G), accelerometer bias ``b_acc`` (S, m/s^2) and gyroscope bias ``b_gyr`` (S, rad/s); a
+9-dimensional error state ``[dtheta_G, db_acc, db_gyr]`` with covariance ``P`` (9, 9).
+
+Frames: G is z up with x along the horizontal magnetic field the filter believes in (fixed at
+initialisation, TRIAD from the first valid sample, or given as ``R_GS0``).
+
+Error convention: the attitude error is *global* (left), ``R_true = Exp(dtheta_G) @ R_GS``. That
+makes the magnetic (yaw-only) correction an exact rotation about G's z axis, so it never changes
+roll and pitch, and the gravity observation carries no yaw information.
+
+One step (:func:`eskf_step`), for each IMU with a finite sample:
+
+1. predict ``R <- R Exp((w - b_gyr) dt)`` (the current gyro sample over the interval since the
+   previous sample); ``P <- F P F^T + Q`` with ``F_theta,bgyr = -R dt`` and Sola's discrete noise
+   ``Q = diag(sigma_gyr^2 dt^2, sigma_acc_walk^2 dt, sigma_gyr_walk^2 dt)``;
+2. gravity observation ``R (a - b_acc) = (0, 0, g)`` when ``| |a| - g | < eps_acc``
+   (3-vector, noise ``sigma_acc``);
+3. magnetic observation when allowed (the detector's flag): the field in G, ``R m``, projected
+   onto the horizontal plane (orthogonal to gravity) must point along +x; it is used as a scalar
+   heading measurement ``atan2(n_y, n_x)`` with noise ``sigma_mag / |n_horizontal|`` (the vector
+   noise seen as an angle). Its gain is zeroed on roll and pitch (Joseph-form covariance update,
+   valid for any gain), so it corrects yaw (and, through the correlations, the biases) only.
+
+Bad input: a non-finite sensor sample is skipped and the frame flagged ``valid`` False; the
+IMU's other sensors of that frame are still used (a NaN accelerometer still lets the gyro
+integrate; a NaN gyro loses that interval's rotation), so no NaN reaches the state;
+zero-norm accelerometer or magnetometer samples fail their gates instead of dividing by zero;
+timestamps must increase strictly (:class:`ESKFInputError` names the index otherwise: we reject
+rather than silently drop, because dropping would hide a broken recorder).
+
+Hot loop: closed forms and batched ``matmul`` on (N, 9, 9) stacks only; no ``np.linalg``, no
+per-IMU Python loop. The streaming object :class:`ESKF` and :func:`eskf_batch` call the same step,
+so both give identical numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from ..constants import EPS_ACC_MPS2, GRAVITY_MPS2
+
+__all__ = [
+    "ESKFParams", "ESKFState", "ESKF", "ESKFInputError", "eskf_step", "eskf_batch",
+    "triad_R_GS", "params_from_config",
+]
+
+
+class ESKFInputError(ValueError):
+    """Input arrays or timestamps are unusable; the message names the array and the index."""
+
+
+@dataclass
+class ESKFParams:
+    """ESKF parameters. Noise standard deviations default to the official MagShield release.
+
+    acc_noise: accelerometer white noise std, m/s^2 (gravity observation noise).
+    gyr_noise: gyroscope white noise std, rad/s (attitude process noise ``(gyr_noise dt)^2``).
+    acc_bias_walk: accelerometer bias random walk, m/s^2 / sqrt(s).
+    gyr_bias_walk: gyroscope bias random walk, rad/s / sqrt(s).
+    mag_noise: magnetometer noise std in normalised units (Earth field = 1).
+    eps_acc: gravity gate ``| |a| - gravity | < eps_acc``, m/s^2 (paper: 0.5).
+    gravity: gravity magnitude, m/s^2.
+    init_tilt_std: initial roll/pitch std, rad; init_yaw_std: initial yaw std, rad.
+    init_acc_bias_std: m/s^2; init_gyr_bias_std: rad/s.
+    """
+
+    acc_noise: float = 5e-2
+    gyr_noise: float = 5e-3
+    acc_bias_walk: float = 1e-4
+    gyr_bias_walk: float = 1e-5
+    mag_noise: float = 5e-3
+    eps_acc: float = EPS_ACC_MPS2
+    gravity: float = GRAVITY_MPS2
+    init_tilt_std: float = 0.05
+    init_yaw_std: float = 0.2
+    init_acc_bias_std: float = 0.05
+    init_gyr_bias_std: float = 0.01
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"ESKFParams.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.gravity <= 0:
+            raise ValueError(f"ESKFParams.gravity must be > 0, got {self.gravity!r}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> ESKFParams:
+        """Build from a dict (e.g. parsed TOML/JSON); unknown keys raise naming the key."""
+        return params_from_config(cls, d)
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def params_from_config(cls: type, d: Mapping[str, Any] | None):
+    """Dataclass ``cls`` from a mapping; an unknown key raises ``ValueError`` naming it."""
+    d = dict(d or {})
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown parameter(s) {unknown}; known: {sorted(known)}")
+    return cls(**d)
+
+
+# ---- closed-form helpers on (N, 3) / (N, 3, 3) stacks ------------------------------------------
+
+# skew(v).reshape(9) == v @ _L_SKEW: builds N cross-product matrices with one matmul.
+_L_SKEW = np.zeros((3, 9))
+_L_SKEW[2, 1], _L_SKEW[1, 2], _L_SKEW[2, 3] = -1.0, 1.0, 1.0
+_L_SKEW[0, 5], _L_SKEW[1, 6], _L_SKEW[0, 7] = -1.0, -1.0, 1.0
+_EYE3 = np.eye(3)
+
+# Adjugate of a 3x3 matrix flattened row-major: adj[i, j] = m[a]*m[b] - m[c]*m[d].
+_ADJ_A, _ADJ_B, _ADJ_C, _ADJ_D = (np.empty(9, dtype=np.intp) for _ in range(4))
+for _i in range(3):
+    for _j in range(3):
+        _k = 3 * _i + _j
+        _ADJ_A[_k] = 3 * ((_j + 1) % 3) + (_i + 1) % 3
+        _ADJ_B[_k] = 3 * ((_j + 2) % 3) + (_i + 2) % 3
+        _ADJ_C[_k] = 3 * ((_j + 1) % 3) + (_i + 2) % 3
+        _ADJ_D[_k] = 3 * ((_j + 2) % 3) + (_i + 1) % 3
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N, 3, 3) cross-product matrices."""
+    return (v @ _L_SKEW).reshape(v.shape[0], 3, 3)
+
+
+def _exp(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues for (N, 3) rotation vectors -> (N, 3, 3); Taylor branch near zero.
+
+    ``Exp(phi) = cos(th) I + sin(th)/th [phi]x + (1 - cos(th))/th^2 phi phi^T``.
+    """
+    n = phi.shape[0]
+    th2 = np.einsum("ij,ij->i", phi, phi)
+    small = th2 < 1e-12
+    th = np.sqrt(np.where(small, 1.0, th2))
+    cth = np.cos(th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cth) / (th * th))
+    out = (b[:, None] * phi)[:, :, None] * phi[:, None, :]
+    of = out.reshape(n, 9)
+    of += a[:, None] * (phi @ _L_SKEW)
+    of[:, ::4] += np.where(small, 1.0 - 0.5 * th2, cth)[:, None]
+    return out
+
+
+def _inv3(S: np.ndarray) -> np.ndarray:
+    """Inverse of (N, 3, 3) matrices by the adjugate (callers guarantee det > 0)."""
+    s = S.reshape(S.shape[0], 9)
+    adj = s[:, _ADJ_A] * s[:, _ADJ_B] - s[:, _ADJ_C] * s[:, _ADJ_D]
+    det = s[:, 0] * adj[:, 0] + s[:, 1] * adj[:, 3] + s[:, 2] * adj[:, 6]
+    return (adj / det[:, None]).reshape(S.shape)
+
+
+def _rot_z_stack(angle: np.ndarray) -> np.ndarray:
+    """(N,) rad -> (N, 3, 3) rotations about z."""
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros((angle.shape[0], 3, 3))
+    out[:, 0, 0] = c
+    out[:, 0, 1] = -s
+    out[:, 1, 0] = s
+    out[:, 1, 1] = c
+    out[:, 2, 2] = 1.0
+    return out
+
+
+def triad_R_GS(acc_S: np.ndarray, mag_S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Orientation from one gravity and one field sample (TRIAD-like), vectorised.
+
+    acc_S: (N, 3) specific force in S (points up at rest); mag_S: (N, 3) or None (yaw 0).
+    G's z is the measured up, x the field's component orthogonal to it. Returns ``R_GS``
+    (N, 3, 3) and ``ok`` (N,) bool: False where acc (or the horizontal field) is ~zero.
+    """
+    an = np.linalg.norm(acc_S, axis=-1)
+    ok = an > 1e-6
+    z = acc_S / np.where(ok, an, 1.0)[:, None]
+    if mag_S is None:
+        # No field: any horizontal x; take S's x (or y) projected onto the horizontal plane.
+        ref = np.where((np.abs(z[:, :1]) < 0.9), [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    else:
+        ref = mag_S
+    x = ref - np.sum(ref * z, axis=-1, keepdims=True) * z
+    xn = np.linalg.norm(x, axis=-1)
+    ok &= xn > 1e-6
+    x = x / np.where(xn > 1e-6, xn, 1.0)[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-2), ok  # rows: G's axes in S
+
+
+# ---- the state and the one step ----------------------------------------------------------------
+
+
+@dataclass
+class ESKFState:
+    """Filter state for N = prod(batch_shape) IMUs (flattened).
+
+    R_GS (N, 3, 3); b_acc (N, 3) m/s^2; b_gyr (N, 3) rad/s; P (N, 9, 9); initialised (N,) bool;
+    t_last: time of the previous frame, s (None before the first frame).
+    """
+
+    R_GS: np.ndarray
+    b_acc: np.ndarray
+    b_gyr: np.ndarray
+    P: np.ndarray
+    initialised: np.ndarray
+    t_last: float | None = None
+    frames: int = 0
+
+    @classmethod
+    def empty(cls, n: int) -> ESKFState:
+        return cls(
+            R_GS=np.broadcast_to(_EYE3, (n, 3, 3)).copy(), b_acc=np.zeros((n, 3)),
+            b_gyr=np.zeros((n, 3)), P=np.zeros((n, 9, 9)), initialised=np.zeros(n, bool),
+        )
+
+    def copy(self) -> ESKFState:
+        return ESKFState(self.R_GS.copy(), self.b_acc.copy(), self.b_gyr.copy(), self.P.copy(),
+                         self.initialised.copy(), self.t_last, self.frames)
+
+
+def _initial_P(params: ESKFParams, n: int) -> np.ndarray:
+    d = np.array([params.init_tilt_std] * 2 + [params.init_yaw_std]
+                 + [params.init_acc_bias_std] * 3 + [params.init_gyr_bias_std] * 3) ** 2
+    return np.broadcast_to(np.diag(d), (n, 9, 9)).copy()
+
+
+def _init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.ndarray) -> None:
+    st.R_GS[idx] = R_GS
+    st.b_acc[idx] = 0.0
+    st.b_gyr[idx] = 0.0
+    st.P[idx] = _initial_P(params, len(idx))
+    st.initialised[idx] = True
+
+
+_YAW_ONLY = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+
+
+def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.ndarray,
+              mag_S: np.ndarray | None, dt: float, mag_allowed: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Advance every IMU by one frame, in place. THE step: streaming and batch both call it.
+
+    acc_S, gyr_S, mag_S: (N, 3) m/s^2, rad/s, normalised field (mag_S None: no magnetometer).
+    dt: s since the previous frame (0 on the first). mag_allowed: (N,) bool or None (= all).
+    Returns ``valid`` (N,) (finite sample and initialised) and ``mag_used`` (N,) bools.
+    """
+    fin_a = np.isfinite(acc_S).all(1)
+    fin_g = np.isfinite(gyr_S).all(1)
+    fin_m = np.isfinite(mag_S).all(1) if mag_S is not None else np.ones_like(fin_a)
+    was_init = st.initialised.copy()
+    # Each sensor's finite part is used: a NaN accelerometer still lets the gyro integrate.
+    live = fin_g & was_init
+    use_a = fin_a & was_init
+    use_mag = fin_m & was_init
+    if not (live.all() and use_a.all() and use_mag.all()):
+        todo = fin_a & fin_m & ~was_init
+        if todo.any():
+            # First usable sample of an IMU: TRIAD initialisation, no prediction this frame.
+            R0, ok = triad_R_GS(np.where(todo[:, None], acc_S, 0.0),
+                                None if mag_S is None else np.where(todo[:, None], mag_S, 0.0))
+            new = np.flatnonzero(todo & ok)
+            if new.size:
+                _init_where(st, params, new, R0[new])
+        # Zero the unusable samples so no NaN reaches the state; gates then reject them.
+        acc_S = np.where(use_a[:, None], acc_S, 0.0)
+        gyr_S = np.where(live[:, None], gyr_S, 0.0)
+        if mag_S is not None:
+            mag_S = np.where(use_mag[:, None], mag_S, 0.0)
+        dt_n = np.where(live, dt, 0.0)
+    else:
+        dt_n = None
+    finite = fin_a & fin_g & fin_m
+    n = acc_S.shape[0]
+    R, P = st.R_GS, st.P
+
+    # 1. prediction: R <- R Exp((w - b) dt); P <- F P F^T + Q, F = I except F[theta, bgyr] = -R dt.
+    if dt_n is None:
+        w_dt = (gyr_S - st.b_gyr) * dt
+        dtv = np.full(n, float(dt))
+    else:
+        w_dt = (gyr_S - st.b_gyr) * dt_n[:, None]
+        dtv = dt_n
+    R = R @ _exp(w_dt)
+    # F P F^T = P + E G + G^T E^T with E = [-R dt; 0; 0] (9x3) and G = P_w + P_ww E^T / 2, so
+    # only the theta rows/columns change: M = -E_theta G = Rdt P_w - Rdt P_ww Rdt^T / 2.
+    Rdt = R * dtv[:, None, None]
+    M = Rdt @ P[:, 6:9, :]
+    M[:, :, 0:3] -= 0.5 * (np.ascontiguousarray(M[:, :, 6:9]) @ Rdt.transpose(0, 2, 1))
+    P[:, 0:3, :] -= M
+    P[:, :, 0:3] -= M.transpose(0, 2, 1)
+    q = np.empty((n, 9))
+    q[:, 0:3] = (params.gyr_noise * dtv)[:, None] ** 2
+    q[:, 3:6] = (params.acc_bias_walk**2 * dtv)[:, None]
+    q[:, 6:9] = (params.gyr_bias_walk**2 * dtv)[:, None]
+    Pf = P.reshape(n, 81)
+    Pf[:, ::10] += q
+
+    # The covariance update of this frame (gravity, then magnetic) is one product
+    # P -= Wt^T Zt with Wt, Zt (N, 5, 9): rows 0-2 gravity (K^T, H P), rows 3-4 magnetic.
+    Wt = np.empty((n, 5, 9))
+    Zt = np.empty((n, 5, 9))
+
+    # 2. gravity observation R (a - b_acc) = (0, 0, g), gated on the raw magnitude.
+    a_norm2 = np.einsum("ij,ij->i", acc_S, acc_S)
+    gate_a = (np.abs(np.sqrt(a_norm2) - params.gravity) < params.eps_acc).astype(float)
+    v = np.einsum("nij,nj->ni", R, acc_S - st.b_acc)  # estimated up * g, in G
+    H = np.empty((n, 3, 6))  # H = [-[v]x, -R, 0]; the zero block is left out
+    H[:, :, 0:3] = _skew(-v)
+    H[:, :, 3:6] = -R
+    HP = Zt[:, 0:3, :]
+    np.matmul(H, P[:, 0:6, :], out=HP)  # H P = (P H^T)^T, (N, 3, 9)
+    S = HP[:, :, 0:6] @ H.transpose(0, 2, 1)
+    S.reshape(n, 9)[:, ::4] += params.acc_noise**2
+    Kt = Wt[:, 0:3, :]
+    np.matmul(_inv3(S) * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
+    r = -v
+    r[:, 2] += params.gravity
+    dx = np.einsum("nki,nk->ni", Kt, r)
+    R = _exp(dx[:, 0:3]) @ R
+    st.b_acc += dx[:, 3:6]
+    st.b_gyr += dx[:, 6:9]
+
+    # 3. magnetic observation: heading of the horizontal field in G, yaw-only gain. It acts on
+    # the covariance after the gravity update, whose row 2 is c = (P - K H P)[2].
+    if mag_S is not None:
+        use_m = use_mag if mag_allowed is None else (use_mag & mag_allowed)
+        n_G = np.einsum("nij,nj->ni", R, mag_S)
+        nh2 = n_G[:, 0] ** 2 + n_G[:, 1] ** 2
+        use_m = use_m & (nh2 > 1e-6)
+        psi = np.arctan2(n_G[:, 1], n_G[:, 0])  # 0 when yaw is right
+        c = P[:, 2, :] - np.einsum("nk,nki->ni", Kt[:, :, 2], HP)
+        s = c[:, 2] + params.mag_noise**2 / np.maximum(nh2, 1e-6)
+        Km = Wt[:, 3, :]
+        np.multiply(c, _YAW_ONLY * (use_m / s)[:, None], out=Km)
+        dxm = Km * (-psi)[:, None]
+        # Exact rotation about G's z by the yaw correction: roll and pitch are untouched.
+        cz, sz = np.cos(dxm[:, 2:3]), np.sin(dxm[:, 2:3])
+        R0, R1 = R[:, 0, :], R[:, 1, :]
+        R = np.stack([cz * R0 - sz * R1, sz * R0 + cz * R1, R[:, 2, :]], axis=1)
+        st.b_acc += dxm[:, 3:6]
+        st.b_gyr += dxm[:, 6:9]
+        # Joseph form for the yaw-only gain: P -= Km u^T + u Km^T, u = c - s Km / 2.
+        np.subtract(c, (0.5 * s)[:, None] * Km, out=Wt[:, 4, :])
+        Zt[:, 3, :] = Wt[:, 4, :]
+        Zt[:, 4, :] = Km
+        mag_used = use_m
+        P -= Wt.transpose(0, 2, 1) @ Zt
+    else:
+        mag_used = np.zeros(n, bool)
+        P -= Kt.transpose(0, 2, 1) @ HP
+
+    # Keep P symmetric against round-off (every 64 frames is plenty).
+    st.frames += 1
+    if st.frames % 64 == 0:
+        P += P.transpose(0, 2, 1)
+        P *= 0.5
+    st.R_GS = R
+    return finite & st.initialised, mag_used
+
+
+class ESKF:
+    """Streaming ESKF over IMUs with leading shape ``batch_shape`` (default one body: (6,)).
+
+    ``step(acc_S, gyr_S, mag_S, t)`` per frame, arrays (*batch_shape, 3); returns R_GS
+    (*batch_shape, 3, 3). ``R_GS0`` (*batch_shape, 3, 3) starts from given orientations
+    instead of the first samples (TRIAD).
+    """
+
+    def __init__(self, params: ESKFParams | Mapping[str, Any] | None = None,
+                 batch_shape: tuple[int, ...] = (6,), R_GS0: np.ndarray | None = None) -> None:
+        self.params = params if isinstance(params, ESKFParams) else ESKFParams.from_dict(params)
+        self.batch_shape = tuple(batch_shape)
+        self.n = int(np.prod(self.batch_shape))
+        self.state = ESKFState.empty(self.n)
+        self.last_valid = np.zeros(self.n, bool)
+        self.last_mag_used = np.zeros(self.n, bool)
+        if R_GS0 is not None:
+            R0 = np.asarray(R_GS0, float)
+            if R0.shape != (*self.batch_shape, 3, 3):
+                raise ESKFInputError(
+                    f"R_GS0 has shape {R0.shape}, expected {(*self.batch_shape, 3, 3)}")
+            _init_where(self.state, self.params, np.arange(self.n), R0.reshape(self.n, 3, 3))
+
+    def _flat(self, name: str, x: np.ndarray | None, optional: bool = False) -> np.ndarray | None:
+        if x is None:
+            if optional:
+                return None
+            raise ESKFInputError(f"{name} is required")
+        x = np.asarray(x, dtype=float)
+        if x.shape != (*self.batch_shape, 3):
+            raise ESKFInputError(f"{name} has shape {x.shape}, expected {(*self.batch_shape, 3)}")
+        return x.reshape(self.n, 3)
+
+    def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None,
+             t: float | None = None, *, dt: float | None = None,
+             mag_allowed: np.ndarray | None = None) -> np.ndarray:
+        """One frame. t: timestamp, s (strictly increasing), or dt: s since the last frame.
+
+        mag_allowed: (*batch_shape,) bool, the detector's flags (None: allowed everywhere).
+        Returns R_GS (*batch_shape, 3, 3); ``last_valid`` / ``last_mag_used`` hold the flags.
+        """
+        a = self._flat("acc_S", acc_S)
+        g = self._flat("gyr_S", gyr_S)
+        m = self._flat("mag_S", mag_S, optional=True)
+        st = self.state
+        if dt is None:
+            if t is None:
+                raise ESKFInputError("step needs t (timestamp) or dt")
+            t = float(t)
+            if not np.isfinite(t):
+                raise ESKFInputError(f"timestamp t = {t} is not finite")
+            if st.t_last is None:
+                dt = 0.0
+            else:
+                dt = t - st.t_last
+                if dt <= 0:
+                    raise ESKFInputError(
+                        f"timestamp t = {t!r} is not after the previous one ({st.t_last!r}): "
+                        "timestamps must increase strictly")
+            st.t_last = t
+        elif not (np.isfinite(dt) and dt >= 0):
+            raise ESKFInputError(f"dt = {dt!r} must be finite and >= 0")
+        if mag_allowed is not None:
+            mag_allowed = np.asarray(mag_allowed, bool)
+            if mag_allowed.shape != self.batch_shape:
+                raise ESKFInputError(
+                    f"mag_allowed has shape {mag_allowed.shape}, expected {self.batch_shape}")
+            mag_allowed = mag_allowed.reshape(self.n)
+        self.last_valid, self.last_mag_used = eskf_step(st, self.params, a, g, m, dt, mag_allowed)
+        return st.R_GS.reshape(*self.batch_shape, 3, 3)
+
+    @property
+    def R_GS(self) -> np.ndarray:
+        return self.state.R_GS.reshape(*self.batch_shape, 3, 3)
+
+    @property
+    def b_acc(self) -> np.ndarray:
+        return self.state.b_acc.reshape(*self.batch_shape, 3)
+
+    @property
+    def b_gyr(self) -> np.ndarray:
+        return self.state.b_gyr.reshape(*self.batch_shape, 3)
+
+
+def check_stream(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None,
+                 t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """Validate batch inputs: acc/gyr/mag (..., T, M, 3), t (T,). Errors name the array."""
+    acc_S = np.asarray(acc_S, float)
+    gyr_S = np.asarray(gyr_S, float)
+    if acc_S.ndim < 3 or acc_S.shape[-1] != 3:
+        raise ESKFInputError(f"acc_S has shape {acc_S.shape}, expected (..., T, M, 3)")
+    if gyr_S.shape != acc_S.shape:
+        raise ESKFInputError(f"gyr_S has shape {gyr_S.shape}, expected {acc_S.shape} like acc_S")
+    if mag_S is not None:
+        mag_S = np.asarray(mag_S, float)
+        if mag_S.shape != acc_S.shape:
+            raise ESKFInputError(
+                f"mag_S has shape {mag_S.shape}, expected {acc_S.shape} like acc_S")
+    t = np.asarray(t, float)
+    T = acc_S.shape[-3]
+    if t.shape != (T,):
+        raise ESKFInputError(f"t has shape {t.shape}, expected ({T},) to match acc_S")
+    if not np.all(np.isfinite(t)):
+        bad = np.flatnonzero(~np.isfinite(t))[:5]
+        raise ESKFInputError(f"t has non-finite values at index {bad.tolist()}")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise ESKFInputError(
+            f"t is not strictly increasing: t[{i}] = {t[i]!r} after t[{i - 1}] = {t[i - 1]!r} "
+            f"({bad.size} such step(s)); timestamps must increase strictly")
+    return acc_S, gyr_S, mag_S, t
+
+
+def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t: np.ndarray, *,
+               params: ESKFParams | Mapping[str, Any] | None = None,
+               R_GS0: np.ndarray | None = None,
+               mag_allowed: np.ndarray | Callable[[int, ESKF], np.ndarray] | None = None,
+               ) -> dict[str, np.ndarray]:
+    """Run the filter over whole streams, all IMUs and recordings at once per time step.
+
+    acc_S: (..., T, M, 3) specific force in S, m/s^2 (M IMUs, usually 6; leading dims = batch of
+    recordings sharing the time grid); gyr_S: same shape, rad/s; mag_S: same shape, normalised
+    field, or None; t: (T,) s, strictly increasing.
+    R_GS0: (..., M, 3, 3) initial orientations, or None (TRIAD from the first valid samples).
+    mag_allowed: (..., T, M) bool detector flags, None (allowed everywhere), or a callable
+    ``f(frame_index, eskf) -> (..., M) bool`` called before each frame (pose-aware detectors).
+    Returns dict of arrays, time axis at -3/-2 like the inputs: ``R_GS`` (..., T, M, 3, 3),
+    ``b_acc``/``b_gyr`` (..., T, M, 3), ``mag_used``/``valid`` (..., T, M) bool.
+    """
+    acc_S, gyr_S, mag_S, t = check_stream(acc_S, gyr_S, mag_S, t)
+    lead, T, M = acc_S.shape[:-3], acc_S.shape[-3], acc_S.shape[-2]
+    bshape = (*lead, M)
+    filt = ESKF(params, bshape, R_GS0)
+    N = filt.n
+
+    def time_major(x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.moveaxis(x, -3, 0)).reshape(T, N, 3)
+
+    A, G = time_major(acc_S), time_major(gyr_S)
+    Mg = None if mag_S is None else time_major(mag_S)
+    gate = None
+    if mag_allowed is not None and not callable(mag_allowed):
+        gate = np.asarray(mag_allowed, bool)
+        if gate.shape != (*lead, T, M):
+            raise ESKFInputError(f"mag_allowed has shape {gate.shape}, expected {(*lead, T, M)}")
+        gate = np.ascontiguousarray(np.moveaxis(gate, -2, 0)).reshape(T, *bshape)
+    out_R = np.empty((T, N, 3, 3))
+    out_ba = np.empty((T, N, 3))
+    out_bg = np.empty((T, N, 3))
+    out_mu = np.empty((T, N), bool)
+    out_v = np.empty((T, N), bool)
+    for k in range(T):
+        allowed = gate[k] if gate is not None else (
+            mag_allowed(k, filt) if mag_allowed is not None else None)
+        out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
+                             None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
+                             mag_allowed=allowed).reshape(N, 3, 3)
+        st = filt.state
+        out_ba[k] = st.b_acc
+        out_bg[k] = st.b_gyr
+        out_mu[k] = filt.last_mag_used
+        out_v[k] = filt.last_valid
+
+    def back(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+        return np.moveaxis(x.reshape(T, *bshape, *tail), 0, len(lead))
+
+    return {"R_GS": back(out_R, (3, 3)), "b_acc": back(out_ba, (3,)), "b_gyr": back(out_bg, (3,)),
+            "mag_used": back(out_mu, ()), "valid": back(out_v, ())}

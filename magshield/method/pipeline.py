@@ -1,0 +1,297 @@
+"""Fusion pipeline (detector + ESKF), the method registry and :func:`run_method`.
+
+Methods (``METHODS``): ``eskf`` (norm detector, k = 1: the paper's baseline), ``detector``
+(pose-aware detector, k = 3), ``vqf`` and ``madgwick`` (peers, :mod:`magshield.method.peers`).
+The corrector issue registers ``magshield`` with :func:`register_method`; it builds on
+:func:`fuse` (k = 3 readings) or :func:`fuse_arrays` / :class:`FusionStream`.
+
+Example::
+
+    from magshield.recording import Recording
+    from magshield.method.pipeline import run_method
+    rec = Recording.load("rec.npz")
+    readings = run_method(rec, "detector", params={"eps_m": 0.1})
+    readings.save("readings.npz")
+
+``params`` is a dict (from JSON/TOML) with optional sub-dicts ``eskf`` (:class:`ESKFParams`)
+and ``detector`` (:class:`DetectorParams`); flat keys go to whichever of the two knows them.
+
+Readings (G: z up, x along the horizontal field the filter believes in): ``R_GS``, ``R_GB =
+R_GS @ R_SB`` (calibration ``calib_R_SB``, identity if absent), free acceleration
+``acc_G = R_GS (a_S - b_acc) + g_W`` (gravity removed, g_W = (0, 0, -9.81)), ``gyr_G = R_GS
+(w_S - b_gyr)``, ``mag_used``, and extras ``valid``, ``mag_ok`` (own norm test),
+``detector_flag`` (the detector's decision), ``b_acc``, ``b_gyr``.
+
+The method side never reads a ``true_`` key: the oracle pose source gets the true positions only
+when the caller passes ``pose_source=("truth", p_W)`` explicitly.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+
+from ..constants import GRAVITY_W, NUM_IMUS
+from ..readings import Readings
+from ..recording import Recording
+from ..skeleton import Skeleton
+from .detector import DetectorParams, detect, norm_ok
+from .eskf import ESKF, ESKFParams, eskf_batch
+from .pose_source import (
+    CallablePoseSource,
+    FrameReadings,
+    ImuPoseSource,
+    TruthPoseSource,
+    resolve_pose_source,
+    skeleton_from_meta,
+)
+
+__all__ = [
+    "METHODS", "register_method", "run_method", "fuse", "fuse_arrays", "FusionStream",
+    "split_params", "calibration_of",
+]
+
+MethodFn = Callable[..., Readings]
+#: name -> function ``fn(rec, *, params, pose_source) -> Readings``.
+METHODS: dict[str, MethodFn] = {}
+
+
+def register_method(name: str, fn: MethodFn, *, overwrite: bool = True) -> None:
+    """Add a method: ``fn(rec: Recording, *, params: dict | None, pose_source) -> Readings``."""
+    if not overwrite and name in METHODS:
+        raise ValueError(f"method {name!r} is already registered")
+    METHODS[name] = fn
+
+
+def split_params(params: Mapping[str, Any] | None,
+                 default_k: int) -> tuple[ESKFParams, DetectorParams]:
+    """``{"eskf": {...}, "detector": {...}, **flat}`` -> the two dataclasses (errors name keys)."""
+    params = dict(params or {})
+    e = dict(params.pop("eskf", {}) or {})
+    d = {"k": default_k, **dict(params.pop("detector", {}) or {})}
+    e_keys = {f.name for f in fields(ESKFParams)}
+    d_keys = {f.name for f in fields(DetectorParams)}
+    for key, val in params.items():
+        if key in e_keys:
+            e[key] = val
+        elif key in d_keys:
+            d[key] = val
+        else:
+            raise ValueError(f"unknown parameter {key!r}; ESKF: {sorted(e_keys)}, "
+                             f"detector: {sorted(d_keys)}")
+    return ESKFParams.from_dict(e), DetectorParams.from_dict(d)
+
+
+def calibration_of(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """The raw-side calibration: ``calib_R_SB`` (6, 3, 3) and ``calib_p_B`` (6, 3) (defaults)."""
+    R_SB = rec.extras.get("calib_R_SB")
+    p_B = rec.extras.get("calib_p_B")
+    R_SB = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)).copy() if R_SB is None \
+        else np.asarray(R_SB, float)
+    p_B = np.zeros((NUM_IMUS, 3)) if p_B is None else np.asarray(p_B, float)
+    return R_SB, p_B
+
+
+def _global_readings(R_GS: np.ndarray, acc_S: np.ndarray, gyr_S: np.ndarray, b_acc: np.ndarray,
+                     b_gyr: np.ndarray, R_SB: np.ndarray) -> tuple[np.ndarray, ...]:
+    """R_GB, acc_G (gravity removed), gyr_G from R_GS (..., 3, 3) and raw (..., 3) samples."""
+    R_GB = R_GS @ R_SB
+    acc_G = np.einsum("...ij,...j->...i", R_GS, acc_S - b_acc) + GRAVITY_W
+    gyr_G = np.einsum("...ij,...j->...i", R_GS, gyr_S - b_gyr)
+    return R_GB, acc_G, gyr_G
+
+
+class FusionStream:
+    """Streaming detector + ESKF for live use, one frame per :meth:`step`.
+
+    IMU arrays are (*batch, 6, 3) (batch () for one body). pose_source: ``"imu"`` (default),
+    ``("truth", p_W)``, a callable poser or a source object (see :mod:`.pose_source`).
+    """
+
+    def __init__(self, eskf_params: ESKFParams | None = None,
+                 detector_params: DetectorParams | None = None, *, pose_source: Any = None,
+                 calib_R_SB: np.ndarray | None = None, calib_p_B: np.ndarray | None = None,
+                 skeleton: Skeleton | None = None, batch: tuple[int, ...] = (),
+                 R_GS0: np.ndarray | None = None) -> None:
+        self.eskf_params = eskf_params or ESKFParams()
+        self.detector_params = detector_params or DetectorParams()
+        self.R_SB = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)).copy() if calib_R_SB is None \
+            else np.asarray(calib_R_SB, float)
+        self.pose = None
+        if self.detector_params.k > 1:
+            self.pose = resolve_pose_source(pose_source, skeleton=skeleton,
+                                            calib_R_SB=self.R_SB, calib_p_B=calib_p_B)
+        self.batch = tuple(batch)
+        self.eskf = ESKF(self.eskf_params, (*self.batch, NUM_IMUS), R_GS0)
+        self.frame_index = 0
+        self.prev: FrameReadings | None = None
+        self.last_flags: np.ndarray | None = None
+
+    def flags(self, mag_S: np.ndarray, k: int, prev: FrameReadings | None) -> np.ndarray:
+        """The detector's flags for frame k from the previous frame's readings."""
+        if self.pose is None or prev is None:
+            return norm_ok(mag_S, self.detector_params.eps_m)
+        return detect(mag_S, self.pose(k, prev), self.detector_params)
+
+    def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
+             t: float) -> FrameReadings:
+        """One frame: (*batch, 6, 3) raw samples at time t (s) -> this frame's readings."""
+        mag_S = np.asarray(mag_S, float)
+        flags = self.flags(mag_S, self.frame_index, self.prev)
+        R_GS = self.eskf.step(acc_S, gyr_S, mag_S, t, mag_allowed=flags).copy()
+        R_GB, acc_G, gyr_G = _global_readings(
+            R_GS, np.asarray(acc_S, float), np.asarray(gyr_S, float), self.eskf.b_acc,
+            self.eskf.b_gyr, self.R_SB)
+        self.prev = FrameReadings(R_GS=R_GS, R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G)
+        self.last_flags = flags
+        self.frame_index += 1
+        return self.prev
+
+    @property
+    def mag_used(self) -> np.ndarray:
+        return self.eskf.last_mag_used.reshape(*self.batch, NUM_IMUS)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.eskf.last_valid.reshape(*self.batch, NUM_IMUS)
+
+
+def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.ndarray, *,
+                eskf_params: ESKFParams | None = None,
+                detector_params: DetectorParams | None = None, pose_source: Any = None,
+                calib_R_SB: np.ndarray | None = None, calib_p_B: np.ndarray | None = None,
+                skeleton: Skeleton | None = None, R_GS0: np.ndarray | None = None,
+                ) -> dict[str, np.ndarray]:
+    """Detector + ESKF over whole streams, batch of recordings vectorised per time step.
+
+    acc_S, gyr_S, mag_S: (..., T, 6, 3) raw (m/s^2, rad/s, normalised field); t: (T,) s.
+    Returns ``R_GS``, ``R_GB`` (..., T, 6, 3, 3), ``acc_G``, ``gyr_G``, ``b_acc``, ``b_gyr``
+    (..., T, 6, 3), ``mag_used``, ``valid``, ``mag_ok``, ``detector_flag`` (..., T, 6) bool.
+    Same numbers as stepping a :class:`FusionStream` (same detector and step code).
+    """
+    eskf_params = eskf_params or ESKFParams()
+    detector_params = detector_params or DetectorParams()
+    mag_S = np.asarray(mag_S, float)
+    acc_S = np.asarray(acc_S, float)
+    gyr_S = np.asarray(gyr_S, float)
+    R_SB = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)).copy() if calib_R_SB is None \
+        else np.asarray(calib_R_SB, float)
+    ok = norm_ok(mag_S, detector_params.eps_m)
+    flags_out: dict[int, np.ndarray] = {}
+    if detector_params.k == 1:
+        gate: Any = ok
+    else:
+        pose = resolve_pose_source(pose_source, skeleton=skeleton, calib_R_SB=R_SB,
+                                   calib_p_B=calib_p_B)
+        if isinstance(pose, TruthPoseSource):
+            p_prev = pose.all_previous()
+            p_prev = np.broadcast_to(p_prev, mag_S.shape)
+            gate = detect(mag_S, p_prev, detector_params)
+            gate[..., 0, :] = ok[..., 0, :]  # no previous frame: as the stream does
+        else:
+            def gate(k: int, filt: ESKF) -> np.ndarray:
+                m_k = mag_S[..., k, :, :]
+                if k == 0:
+                    f = ok[..., 0, :]
+                else:
+                    R_GS = filt.R_GS
+                    if isinstance(pose, ImuPoseSource):
+                        prev = FrameReadings(R_GS=R_GS, R_GB=R_GS @ R_SB)
+                    else:
+                        R_GB, acc_G, gyr_G = _global_readings(
+                            R_GS, acc_S[..., k - 1, :, :], gyr_S[..., k - 1, :, :],
+                            filt.b_acc, filt.b_gyr, R_SB)
+                        prev = FrameReadings(R_GS=R_GS, R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G)
+                    f = detect(m_k, pose(k, prev), detector_params)
+                flags_out[k] = f
+                return f
+    out = eskf_batch(acc_S, gyr_S, mag_S, t, params=eskf_params, R_GS0=R_GS0, mag_allowed=gate)
+    if callable(gate):
+        flags = np.stack([flags_out[k] for k in range(len(t))], axis=-2)
+    else:
+        flags = gate
+    R_GB, acc_G, gyr_G = _global_readings(out["R_GS"], acc_S, gyr_S, out["b_acc"], out["b_gyr"],
+                                          R_SB)
+    out.update(R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G, mag_ok=ok, detector_flag=flags)
+    return out
+
+
+def fuse(rec: Recording, *, k: int = 3, params: Mapping[str, Any] | None = None,
+         pose_source: Any = None, method: str | None = None) -> Readings:
+    """Fusion readings of one Recording (k = 3: the stage the corrector builds on)."""
+    eskf_params, det_params = split_params(params, default_k=k)
+    R_SB, p_B = calibration_of(rec)
+    skeleton = skeleton_from_meta(rec.meta)
+    out = fuse_arrays(rec.acc_S, rec.gyr_S, rec.mag_S, rec.t, eskf_params=eskf_params,
+                      detector_params=det_params, pose_source=pose_source, calib_R_SB=R_SB,
+                      calib_p_B=p_B, skeleton=skeleton)
+    src = "none" if det_params.k == 1 else _source_name(pose_source)
+    name = method or ("eskf" if det_params.k == 1 else "detector")
+    return Readings(
+        t=rec.t.copy(), R_GS=out["R_GS"], acc_G=out["acc_G"], gyr_G=out["gyr_G"],
+        mag_used=out["mag_used"], method=name,
+        params={"eskf": eskf_params.to_dict(), "detector": det_params.to_dict(),
+                "pose_source": src},
+        extras={"R_GB": out["R_GB"], "valid": out["valid"], "mag_ok": out["mag_ok"],
+                "detector_flag": out["detector_flag"], "b_acc": out["b_acc"],
+                "b_gyr": out["b_gyr"]},
+    )
+
+
+def _source_name(spec: Any) -> str:
+    if spec is None or spec == "imu" or isinstance(spec, ImuPoseSource):
+        return "imu"
+    if isinstance(spec, TruthPoseSource) or (
+            isinstance(spec, tuple) and spec and spec[0] == "truth"):
+        return "truth (oracle)"
+    if isinstance(spec, CallablePoseSource) or callable(spec):
+        return "callable"
+    return str(spec)
+
+
+def _eskf_method(rec: Recording, *, params=None, pose_source=None) -> Readings:
+    return fuse(rec, k=1, params=params, pose_source=pose_source, method="eskf")
+
+
+def _detector_method(rec: Recording, *, params=None, pose_source=None) -> Readings:
+    return fuse(rec, k=3, params=params, pose_source=pose_source, method="detector")
+
+
+def _vqf_method(rec: Recording, *, params=None, pose_source=None) -> Readings:
+    from .peers import run_vqf
+
+    return run_vqf(rec, params=params)
+
+
+def _madgwick_method(rec: Recording, *, params=None, pose_source=None) -> Readings:
+    from .peers import run_madgwick
+
+    return run_madgwick(rec, params=params)
+
+
+register_method("eskf", _eskf_method)
+register_method("detector", _detector_method)
+register_method("vqf", _vqf_method)
+register_method("madgwick", _madgwick_method)
+
+# Modules that register further methods when imported (the corrector issue's "magshield").
+_PLUGIN_MODULES = ("magshield.method.corrector",)
+
+
+def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None = None,
+               pose_source: Any = None) -> Readings:
+    """Run ``method`` (a name in :data:`METHODS`) on the raw part of ``rec``; returns Readings."""
+    if method not in METHODS:
+        for mod in _PLUGIN_MODULES:
+            try:
+                importlib.import_module(mod)
+            except ImportError:
+                pass
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; available: {sorted(METHODS)}")
+    raw = rec.raw()
+    return METHODS[method](raw, params=dict(params) if params else None, pose_source=pose_source)

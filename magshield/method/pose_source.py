@@ -1,0 +1,192 @@
+"""Where the pose-aware detector gets the previous frame's IMU positions from (a plug-in).
+
+Three sources, all answering ``source(frame_index, prev) -> (..., 6, 3)`` positions (m, any
+frame: only distances matter) of the IMUs in the pose *before* frame ``frame_index``:
+
+- :class:`ImuPoseSource` (``"imu"``, the default): forward kinematics of the
+  :class:`magshield.skeleton.Skeleton` with the instrumented bones set from the filter's current
+  readings ``R_GB = R_GS @ R_SB`` and this rule for the others:
+  spine chain, collars and pelvis = the root (pelvis) bone; thigh = half-way (slerp 0.5) between
+  pelvis and lower leg; upper arm = half-way between pelvis (= spine3) and forearm; neck =
+  half-way between pelvis and head; hands / feet follow their forearm / lower leg. IMU position =
+  its joint + ``R_GB @ calib_p_B``. The pelvis joint is the origin (translation is unknown).
+- :class:`TruthPoseSource` (``"truth"``): true positions (T, 6, 3) given by the bench: an oracle
+  for ablations, never for claims about the method.
+- :class:`CallablePoseSource`: any inertial poser ``f(frame_index, prev) -> (6, 3)`` where
+  ``prev`` is a :class:`FrameReadings` of the previous frame (R_GS, R_GB, acc_G, gyr_G).
+
+Forward kinematics is linear in the segment rotations, so positions are one matrix product:
+``p_i = sum_k R_k @ C[i, k]`` with coefficients ``C`` (6, 11, 3) built once from the skeleton.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constants import IMU_JOINTS, IMU_NAMES, NUM_IMUS, NUM_JOINTS, ROOT_INDEX, SMPL_JOINT_NAMES
+from ..rotations import matrix_to_quat, quat_to_matrix
+from ..skeleton import Skeleton, default_skeleton
+
+__all__ = [
+    "FrameReadings", "ImuPoseSource", "TruthPoseSource", "CallablePoseSource",
+    "skeleton_from_meta", "resolve_pose_source",
+]
+
+# Segment rotations used by the rule: the 6 IMU bones (IMU order), then 5 half-way bones.
+_MID_PARTNER = {
+    "neck": "head", "lupper": "larm", "rupper": "rarm", "lthigh": "lleg", "rthigh": "rleg",
+}
+_SEGMENTS = (*IMU_NAMES, *_MID_PARTNER)
+_SEG = {name: i for i, name in enumerate(_SEGMENTS)}
+_JOINT_SEGMENT = {
+    "pelvis": "root", "spine1": "root", "spine2": "root", "spine3": "root",
+    "left_collar": "root", "right_collar": "root",
+    "left_hip": "lthigh", "right_hip": "rthigh",
+    "left_knee": "lleg", "left_ankle": "lleg", "left_foot": "lleg",
+    "right_knee": "rleg", "right_ankle": "rleg", "right_foot": "rleg",
+    "neck": "neck", "head": "head",
+    "left_shoulder": "lupper", "right_shoulder": "rupper",
+    "left_elbow": "larm", "left_wrist": "larm", "left_hand": "larm",
+    "right_elbow": "rarm", "right_wrist": "rarm", "right_hand": "rarm",
+}
+_MID_IDX = np.array([IMU_NAMES.index(p) for p in _MID_PARTNER.values()])
+
+
+@dataclass
+class FrameReadings:
+    """One frame of readings for a poser: R_GS, R_GB (..., 6, 3, 3), acc_G, gyr_G (..., 6, 3)."""
+
+    R_GS: np.ndarray
+    R_GB: np.ndarray
+    acc_G: np.ndarray | None = None
+    gyr_G: np.ndarray | None = None
+
+
+def skeleton_from_meta(meta: dict[str, Any] | None) -> Skeleton:
+    """The Recording's skeleton (``meta["skeleton"]["rest_joints"]``), else the default one."""
+    sk = (meta or {}).get("skeleton")
+    if isinstance(sk, dict) and "rest_joints" in sk:
+        rj = np.asarray(sk["rest_joints"], float)
+        radii = np.asarray(sk.get("radii", default_skeleton().radii), float)
+        return Skeleton(rest_joints=rj, radii=radii, source=str(sk.get("source", "recording")))
+    return default_skeleton()
+
+
+def half_way_bones(R_GB: np.ndarray) -> np.ndarray:
+    """The rule's 5 half-way bones (neck, upper arms, thighs) (..., 5, 3, 3): slerp 0.5 to root."""
+    q = matrix_to_quat(R_GB)
+    q_root = q[..., ROOT_INDEX : ROOT_INDEX + 1, :]
+    q_o = q[..., _MID_IDX, :]
+    sign = np.where(np.sum(q_root * q_o, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    return quat_to_matrix(q_root + sign * q_o)  # normalised inside: the slerp midpoint
+
+
+class ImuPoseSource:
+    """Pose from the filter's own readings (see module docstring for the rule).
+
+    skeleton: rest geometry; calib_R_SB (6, 3, 3) bone -> sensor (identity if None);
+    calib_p_B (6, 3) sensor position in its bone frame, m (zeros if None).
+    """
+
+    name = "imu"
+
+    def __init__(self, skeleton: Skeleton | None = None, calib_R_SB: np.ndarray | None = None,
+                 calib_p_B: np.ndarray | None = None) -> None:
+        self.skeleton = skeleton or default_skeleton()
+        self.R_SB = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)) if calib_R_SB is None else \
+            np.asarray(calib_R_SB, float)
+        self.p_B = np.zeros((NUM_IMUS, 3)) if calib_p_B is None else np.asarray(calib_p_B, float)
+        off = self.skeleton.offsets
+        parents = self.skeleton.parents
+        nseg = len(_SEGMENTS)
+        Cj = np.zeros((NUM_JOINTS, nseg, 3))
+        for j in range(1, NUM_JOINTS):  # parents precede children in SMPL order
+            p = parents[j]
+            Cj[j] = Cj[p]
+            Cj[j, _SEG[_JOINT_SEGMENT[SMPL_JOINT_NAMES[p]]]] += off[j]
+        self.C_joints = Cj  # (24, 11, 3)
+        C = Cj[list(IMU_JOINTS)].copy()
+        C[np.arange(NUM_IMUS), np.arange(NUM_IMUS)] += self.p_B
+        self.C_imus = C  # (6, 11, 3)
+        # positions = (R stacked as (..., 3, 11*3)) @ this (33, 6)
+        self._Cm = C.transpose(1, 2, 0).reshape(nseg * 3, NUM_IMUS)
+        self._Cm_joints = Cj.transpose(1, 2, 0).reshape(nseg * 3, NUM_JOINTS)
+
+    def segment_rotations(self, R_GB: np.ndarray) -> np.ndarray:
+        """(..., 6, 3, 3) bone orientations -> (..., 11, 3, 3) segment rotations of the rule."""
+        return np.concatenate([R_GB, half_way_bones(R_GB)], axis=-3)
+
+    def _apply(self, R_GB: np.ndarray, Cm: np.ndarray) -> np.ndarray:
+        Rk = self.segment_rotations(R_GB)  # (..., 11, 3, 3) [k, a, b]
+        lead = Rk.shape[:-3]
+        Rm = np.swapaxes(Rk, -3, -2).reshape(*lead, 3, -1)  # [a, (k, b)]
+        return np.swapaxes(Rm @ Cm, -1, -2)
+
+    def positions_from_bones(self, R_GB: np.ndarray) -> np.ndarray:
+        """IMU positions (..., 6, 3) relative to the pelvis joint, m, in G."""
+        return self._apply(np.asarray(R_GB, float), self._Cm)
+
+    def joints_from_bones(self, R_GB: np.ndarray) -> np.ndarray:
+        """All 24 joint positions (..., 24, 3) relative to the pelvis joint, m, in G."""
+        return self._apply(np.asarray(R_GB, float), self._Cm_joints)
+
+    def __call__(self, frame_index: int, prev: FrameReadings) -> np.ndarray:
+        return self.positions_from_bones(prev.R_GB)
+
+
+class TruthPoseSource:
+    """Oracle: the true IMU positions p_W (T, 6, 3) (or (B, T, 6, 3)); frame k uses frame k - 1."""
+
+    name = "truth"
+
+    def __init__(self, p_W: np.ndarray) -> None:
+        p_W = np.asarray(p_W, float)
+        if p_W.ndim < 3 or p_W.shape[-2:] != (NUM_IMUS, 3):
+            raise ValueError(f"truth positions p_W have shape {p_W.shape}, expected (T, 6, 3)")
+        self.p_W = p_W
+
+    def __call__(self, frame_index: int, prev: FrameReadings | None = None) -> np.ndarray:
+        return self.p_W[..., max(frame_index - 1, 0), :, :]
+
+    def all_previous(self) -> np.ndarray:
+        """(.., T, 6, 3): for every frame k, the positions of frame k - 1 (frame 0: itself)."""
+        p = self.p_W
+        return np.concatenate([p[..., :1, :, :], p[..., :-1, :, :]], axis=-3)
+
+
+class CallablePoseSource:
+    """Wraps an inertial poser ``f(frame_index, prev: FrameReadings) -> (6, 3)``."""
+
+    name = "callable"
+
+    def __init__(self, fn: Callable[[int, FrameReadings], np.ndarray]) -> None:
+        self.fn = fn
+
+    def __call__(self, frame_index: int, prev: FrameReadings) -> np.ndarray:
+        p = np.asarray(self.fn(frame_index, prev), float)
+        if p.shape != prev.R_GS.shape[:-1]:
+            raise ValueError(f"pose callable returned shape {p.shape}, expected "
+                             f"{prev.R_GS.shape[:-1]} (IMU positions)")
+        return p
+
+
+def resolve_pose_source(spec: Any, *, skeleton: Skeleton | None = None,
+                        calib_R_SB: np.ndarray | None = None,
+                        calib_p_B: np.ndarray | None = None):
+    """``None`` / ``"imu"`` / ``("truth", p_W)`` / a callable / a source object -> a source."""
+    if spec is None or (isinstance(spec, str) and spec == "imu"):
+        return ImuPoseSource(skeleton, calib_R_SB, calib_p_B)
+    if isinstance(spec, (ImuPoseSource, TruthPoseSource, CallablePoseSource)):
+        return spec
+    if isinstance(spec, str) and spec == "truth":
+        raise ValueError("pose_source 'truth' needs the true positions: pass ('truth', p_W) with "
+                         "p_W (T, 6, 3) (the method never reads true_ keys itself)")
+    if isinstance(spec, tuple) and len(spec) == 2 and spec[0] == "truth":
+        return TruthPoseSource(spec[1])
+    if callable(spec):
+        return CallablePoseSource(spec)
+    raise ValueError(f"unknown pose_source {spec!r}: use 'imu', ('truth', p_W) or a callable")
