@@ -66,3 +66,72 @@ def test_apply_transforms_chain_and_errors():
         apply_transforms(rec, [{"kind": "shake"}])
     with pytest.raises(TransformError, match="drop"):
         apply_transforms(rec, [{"kind": "drop", "fractoin": 0.1}])
+
+
+# ---- suites on the real simulator and methods -------------------------------------------------
+
+def _tiny_suite(methods, seeds=(0,)):
+    from magshield.eval.suite import parse_suite
+    from magshield.sim.clips import DEFAULT_CLIP
+
+    return parse_suite({
+        "name": "tiny", "methods": list(methods),
+        "defaults": {"duration_s": 2.0, "sensor": "ideal"},
+        "grid": {"scenes": ["clean"], "clips": [DEFAULT_CLIP], "seeds": list(seeds)},
+        "scenario": [{"name": "dropped", "scene": "office", "clip": DEFAULT_CLIP,
+                      "transforms": [{"kind": "drop", "fraction": 0.1}]}],
+    })
+
+
+def test_cached_rerun_recomputes_nothing(tmp_path):
+    from magshield.eval.suite import run_suite
+
+    suite = _tiny_suite(["eskf", "no_such_method"])
+    first = run_suite(suite, tmp_path, workers=1)
+    assert first.stats["simulated"] == 2 and first.stats["methods_run"] == 2
+    assert not first.errors
+    by = {(r["scenario"], r["method"]): r for r in first.rows}
+    assert len(by) == 4
+    ok = [r for r in first.rows if r["method"] == "eskf"]
+    assert all(r["status"] == "ok" for r in ok)
+    assert all(np.isfinite(r["heading_rmse_deg"]) for r in ok)
+    bad = [r for r in first.rows if r["method"] == "no_such_method"]
+    assert all(r["status"].startswith("skipped") and "no_such_method" in r["status"] for r in bad)
+    again = run_suite(suite, tmp_path, workers=1)
+    assert again.stats["simulated"] == 0
+    assert again.stats["methods_run"] == 0 and again.stats["evaluated"] == 0
+    assert [r.get("heading_rmse_deg") for r in again.rows] == \
+        [r.get("heading_rmse_deg") for r in first.rows]
+    # a new method on the same scenarios: only that method runs, nothing is simulated again
+    more = run_suite(_tiny_suite(["eskf", "madgwick"]), tmp_path, workers=1)
+    assert more.stats["simulated"] == 0 and more.stats["methods_run"] == 2
+    # the dropped-frames scenario really lost frames
+    dropped = next(sc for sc in suite.scenarios if sc.name == "dropped")
+    assert first.recording(dropped).num_frames < 0.95 * 201
+
+
+def test_suite_file_errors_name_the_key(tmp_path):
+    from magshield.eval.suite import SuiteError, load_suite
+
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "bad"\nmethods = ["eskf"]\n[grid]\nscenes = ["clean"]\nclipz = ["x"]\n')
+    with pytest.raises(SuiteError, match=r"bad.toml.*clipz"):
+        load_suite(p)
+    p.write_text('name = "bad"\nmethods = ["eskf"]\n[[scenario]]\nscene = "nowhere.toml"\n'
+                 'clip = "walk_turns"\n')
+    with pytest.raises(SuiteError, match="nowhere.toml"):
+        load_suite(p)
+    with pytest.raises(SuiteError, match="no suite named"):
+        load_suite("no_such_suite")
+
+
+def test_shipped_suites_parse():
+    from magshield.eval.suite import load_suite
+
+    names = {"paper": 5, "clean": 5, "stress": 5}
+    for name, n_methods in names.items():
+        s = load_suite(name)
+        assert len(s.methods) == n_methods and s.scenarios
+    stress = {sc.name for sc in load_suite("stress").scenarios}
+    assert {"magnet_pass", "long_60s", "startup", "magnetised_larm", "norm_preserving",
+            "dropped_5pct", "repeated_5pct"} <= stress

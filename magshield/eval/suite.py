@@ -362,7 +362,11 @@ def make_recording(sc: Scenario) -> Recording:
 def _make_clip(sc: Scenario):
     from ..sim import clips
 
-    if Path(sc.clip).suffix in (".npz", ".bvh"):
+    builtin = {c.name for c in clips.list_clips()}
+    if sc.clip not in builtin:
+        if sc.clip_params:
+            raise SuiteError(f"scenario {sc.id}: 'clip_params' apply to built-in clips only, "
+                             f"{sc.clip!r} is not one of {sorted(builtin)}")
         clip = clips.load_clip(sc.clip, seed=sc.seed)
         if sc.duration_s is not None:
             n = int(round(sc.duration_s * clip.fps)) + 1

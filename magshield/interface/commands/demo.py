@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
         rrd = log_recording(rec, out / "demo.rrd", readings=rds, scene=scene, name="demo")
         print(f"rerun recording: {rrd}  (open with: magshield view {rrd})")
-    print(f"report: {out / 'report.md'}  ({time.perf_counter() - t0:.1f} s; cache in "
-          f"{out / 'cache'})")
+    st = result.stats
+    print(f"report: {out / 'report.md'}  ({time.perf_counter() - t0:.1f} s: simulated "
+          f"{st['simulated']}, method runs {st['methods_run']}; cache in {out / 'cache'})")
     return 0
