@@ -1,0 +1,207 @@
+"""Building blocks shared by the procedural clips and the importers (vectorised over time).
+
+Joint frames follow :mod:`magshield.skeleton`: each segment frame equals the canonical rest frame
+C at rest (x = subject's left, y = up, z = forward), so an elementary rotation about C's x is a
+sagittal-plane flexion, about y a twist / turn, about z an ab- or adduction.
+
+Sign conventions used by every clip (left side; the right side is the mirror image, see
+:func:`mirror`):
+
+===============  ==============================  =================================
+joint            positive angle                  rotation
+===============  ==============================  =================================
+hip              flexion (thigh forwards)        ``R_x(-a)``
+knee             flexion (shank backwards)       ``R_x(+a)``
+ankle            dorsiflexion (toes up)          ``R_x(-a)``
+spine / neck     forward bend                    ``R_x(+a)``
+shoulder (left)  elevation from hanging down     ``R_z(a - 90 deg)`` (T-pose arm is +x)
+elbow (left)     flexion (forearm forwards when  ``R_y(-a)``
+                 the arm hangs)
+===============  ==============================  =================================
+
+Heading: an upright subject's root rotation is ``rot_z(psi) @ R_x(+90 deg)``; ``R_x(90 deg)``
+maps C's up (y) to W's z and C's forward (z) to W's -y, so at heading ``psi`` the subject faces
+``(sin psi, -cos psi, 0)`` in W (psi = 0 faces -y; psi grows counter-clockwise seen from above,
+i.e. a positive turn rate is a left turn). ``magshield.rotations.yaw_of(root) == psi``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+from ...constants import NUM_JOINTS, SMPL_JOINT_NAMES
+from ...rotations import exp_so3, matrix_to_quat, rot_z
+from ...skeleton import Skeleton
+
+J = {name: i for i, name in enumerate(SMPL_JOINT_NAMES)}
+#: Reflection across the sagittal plane (x -> -x); ``mirror(R) = M R M``.
+_MIRROR = np.diag([-1.0, 1.0, 1.0])
+#: Root rotation of an upright subject at heading 0 (C's y up -> W's z).
+R_UPRIGHT = exp_so3(np.array([np.pi / 2, 0.0, 0.0]))
+
+
+def deg(a) -> np.ndarray:
+    return np.deg2rad(np.asarray(a, dtype=float))
+
+
+def rx(a) -> np.ndarray:
+    """(T,) rad -> (T, 3, 3) rotation about x."""
+    a = np.asarray(a, dtype=float)
+    return exp_so3(a[..., None] * np.array([1.0, 0.0, 0.0]))
+
+
+def ry(a) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    return exp_so3(a[..., None] * np.array([0.0, 1.0, 0.0]))
+
+
+def rz(a) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    return exp_so3(a[..., None] * np.array([0.0, 0.0, 1.0]))
+
+
+def mirror(R: np.ndarray) -> np.ndarray:
+    """Left-side rotation (..., 3, 3) -> the mirror-image right-side rotation."""
+    return _MIRROR @ R @ _MIRROR
+
+
+def smoothstep(x) -> np.ndarray:
+    """Quintic smoothstep, 0 below 0, 1 above 1; C2 (zero slope and curvature at both ends)."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def envelope(t: np.ndarray, duration_s: float, still_s: float, ramp_s: float) -> np.ndarray:
+    """(T,) activity in [0, 1]: still for ``still_s``, C2 ramp up over ``ramp_s``, and back down
+    over the last ``ramp_s`` (+ a still tail of ``still_s``), so a clip starts and ends at rest."""
+    up = smoothstep((t - still_s) / ramp_s)
+    down = smoothstep((duration_s - still_s - t) / ramp_s)
+    return up * down
+
+
+def bump(phase, centre: float, kappa: float) -> np.ndarray:
+    """Periodic smooth (von Mises) bump, height 1 at ``centre`` (cycles), width ~1/sqrt(kappa)."""
+    return np.exp(kappa * (np.cos(2.0 * np.pi * (np.asarray(phase) - centre)) - 1.0))
+
+
+def window(t, start: float, end: float, edge_s: float) -> np.ndarray:
+    """(T,) C2 plateau window: 0 before ``start``, 1 on [start + edge, end - edge], 0 after end."""
+    return smoothstep((t - start) / edge_s) * smoothstep((end - t) / edge_s)
+
+
+def identity_pose(T: int) -> np.ndarray:
+    """(T, 24, 3, 3) all-identity local rotations."""
+    return np.broadcast_to(np.eye(3), (T, NUM_JOINTS, 3, 3)).copy()
+
+
+def continuous_quat(q: np.ndarray) -> np.ndarray:
+    """Flip quaternion signs along axis 0 so consecutive frames lie in the same hemisphere."""
+    if q.shape[0] < 2:
+        return q
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.concatenate([np.ones((1,) + dots.shape[1:]), np.where(dots < 0, -1.0, 1.0)], 0)
+    return q * np.cumprod(flips, axis=0)[..., None]
+
+
+def pose_to_quat(R_local: np.ndarray) -> np.ndarray:
+    """(T, 24, 3, 3) local rotations -> (T, 24, 4) (w, x, y, z), sign-continuous over time."""
+    return continuous_quat(matrix_to_quat(R_local))
+
+
+def root_rotation(psi: np.ndarray, R_pelvis_C: np.ndarray | None = None) -> np.ndarray:
+    """(T, 3, 3) root rotation ``rot_z(psi) @ R_x(90 deg) @ R_pelvis_C`` (pelvis motion in C)."""
+    R = rot_z(np.asarray(psi, dtype=float)) @ R_UPRIGHT
+    return R if R_pelvis_C is None else R @ R_pelvis_C
+
+
+def floor_y(skeleton: Skeleton) -> float:
+    """Canonical y of the floor under the rest pose (toe-base joint sits 0.012 H above it)."""
+    return float(skeleton.rest_joints[J["left_foot"], 1] - 0.012 * skeleton.height_m)
+
+
+def sole_points_W(skeleton: Skeleton, joint_R_W: np.ndarray, joint_p_W: np.ndarray) -> np.ndarray:
+    """Contact points under each foot: (..., 2 feet [left, right], 3 [heel, ball, toe], 3) W, m.
+
+    The heel sits 0.03 H behind and the ball straight below the toe-base joint, both on the
+    ankle segment; the toe tip 0.03 H ahead of the toe base on the foot segment. At rest all
+    nine points lie on the floor (z = 0 for an upright pose with ``trans`` z = 0 after floor fit).
+    """
+    fy = floor_y(skeleton)
+    H = skeleton.height_m
+    rj = skeleton.rest_joints
+    out = []
+    for ankle, foot in ((J["left_ankle"], J["left_foot"]), (J["right_ankle"], J["right_foot"])):
+        heel_C = np.array([0.0, fy - rj[ankle, 1], -0.03 * H])
+        ball_C = np.array([rj[foot, 0] - rj[ankle, 0], fy - rj[ankle, 1],
+                           rj[foot, 2] - rj[ankle, 2]])
+        toe_C = np.array([0.0, fy - rj[foot, 1], 0.03 * H])
+        Ra, Rf = joint_R_W[..., ankle, :, :], joint_R_W[..., foot, :, :]
+        pa, pf = joint_p_W[..., ankle, :], joint_p_W[..., foot, :]
+        out.append(np.stack([pa + Ra @ heel_C, pa + Ra @ ball_C, pf + Rf @ toe_C], -2))
+    return np.stack(out, -3)
+
+
+def contact_weight(height_m: np.ndarray, scale_m: float) -> np.ndarray:
+    """C2 contact weight of a point ``height_m`` above the lowest one: 1 on the floor, 0 from
+    ``scale_m`` up (quintic smoothstep in between)."""
+    return 1.0 - smoothstep(np.asarray(height_m) / scale_m)
+
+
+def ground_translation(
+    skeleton: Skeleton,
+    R_local: np.ndarray,
+    fps: float,
+    *,
+    air_m: np.ndarray | None = None,
+    extra_xy: np.ndarray | None = None,
+    smooth_s: float = 0.04,
+) -> np.ndarray:
+    """SMPL ``trans`` (T, 3) W m planting the feet: stance feet do not slide, lowest sole on z = 0.
+
+    Horizontal: the root moves so that the sole points in touch with the floor keep still: each
+    frame's xy step is minus the contact-weighted step of the sole points (a foot counts while
+    it is within 2 cm of the lower foot, a point while within 1 cm of its foot's lowest point,
+    C2 weights), integrated over time. The root velocity is smoothed with a Gaussian of
+    ``smooth_s`` (s) first: where a swing foot lands while still moving, the hand-over would
+    otherwise be a velocity step (the price: a few mm of slip at touch-down).
+    Vertical: the lowest sole point sits on the floor, plus ``air_m`` (T,) m for flight phases;
+    smoothed with the same Gaussian (switching contact points leaves kinks), then lifted by a
+    smooth envelope wherever smoothing had pushed a sole below the floor.
+    ``extra_xy`` (T, 2) m adds a prescribed horizontal displacement (e.g. a jump's flight).
+    """
+    T = R_local.shape[0]
+    R_W, p_W = skeleton.forward_kinematics(R_local, np.zeros((T, 3)))
+    P = sole_points_W(skeleton, R_W, p_W)  # (T, 2, 3, 3)
+    z = P[..., 2]
+    z_foot = z.min(-1)  # (T, 2)
+    w_point = contact_weight(z - z_foot[..., None], 0.01)
+    w_point /= w_point.sum(-1, keepdims=True)
+    w_foot = contact_weight(z_foot - z_foot.min(-1, keepdims=True), 0.02)
+    w_foot /= w_foot.sum(-1, keepdims=True)
+    W = w_foot[..., None] * w_point  # (T, 2, 3), sums to 1 per frame
+    W_mid = 0.5 * (W[1:] + W[:-1])
+    dP = P[1:, ..., :2] - P[:-1, ..., :2]
+    step = -np.sum(W_mid[..., None] * dP, axis=(1, 2))  # (T-1, 2)
+    zr = -z.reshape(T, -1).min(-1)
+    sigma = smooth_s * fps
+    if sigma > 0.3:
+        step = gaussian_filter1d(step, sigma, axis=0, mode="nearest")
+        zs = gaussian_filter1d(zr, sigma, mode="nearest")
+        deficit = np.clip(zr - zs, 0.0, None)  # where the smoothed root would sink a sole
+        size = int(6 * sigma) | 1
+        zr = zs + gaussian_filter1d(maximum_filter1d(deficit, size), sigma, mode="nearest")
+    xy = np.concatenate([np.zeros((1, 2)), np.cumsum(step, axis=0)], 0)
+    if extra_xy is not None:
+        xy = xy + extra_xy
+    if air_m is not None:
+        zr = zr + air_m
+    return np.concatenate([xy, zr[:, None]], -1)
+
+
+def centre_path(trans: np.ndarray, centre_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Shift ``trans`` (T, 3) horizontally: the path's bounding box centred on ``centre_xy``."""
+    lo, hi = trans[:, :2].min(0), trans[:, :2].max(0)
+    out = trans.copy()
+    out[:, :2] += np.asarray(centre_xy, dtype=float) - 0.5 * (lo + hi)
+    return out

@@ -1,0 +1,803 @@
+"""The built-in procedural motion library: seeded, parameterised, smooth, feet on the floor.
+
+Every clip is built the same way, vectorised over time:
+
+1. per-frame *pose parameters* (joint angles in degrees, e.g. ``l_hip_flex``, ``r_knee``,
+   ``spine_twist``; see :func:`body_pose` for the list and sign conventions of
+   :mod:`._motion`), from phase-driven gait curves (hip / knee / ankle flexion, arm swing
+   opposite to the legs, pelvis rotation) or from C2 keyframe tracks (gestures, squats, jumps);
+2. the heading ``psi(t)`` (rad about W's z; at heading psi the subject faces
+   ``(sin psi, -cos psi, 0)``, a positive turn rate turns left) from smooth turn schedules;
+3. root translation from the feet (:func:`._motion.ground_translation`): the contact points in
+   touch with the floor do not slide and the lowest sole point sits on z = 0, so the walking speed
+   follows from cadence and stride (the stride amplitude is calibrated to the requested speed);
+4. an activity envelope: every clip is still for ``still_s``, ramps up over ``ramp_s`` with a C2
+   smoothstep, and ramps back down at the end (an IMU filter gets a still start).
+
+Human range of motion, the limits the tests enforce (maximum local rotation angle per joint,
+degrees; knee flexion additionally within 0..150): :data:`JOINT_LIMITS_DEG`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from ...constants import NUM_JOINTS
+from ...skeleton import Skeleton, default_skeleton
+from ..clip import MotionClip
+from ._motion import (
+    J,
+    bump,
+    centre_path,
+    deg,
+    envelope,
+    ground_translation,
+    identity_pose,
+    mirror,
+    pose_to_quat,
+    root_rotation,
+    rx,
+    ry,
+    rz,
+    smoothstep,
+    window,
+)
+
+#: Largest local rotation angle each joint may reach in a built-in clip, degrees (human range of
+#: motion, e.g. AAOS / Kapandji tables, rounded up): the hip flexes to ~120, knee to 150, the
+#: shoulder elevates to 180, the elbow flexes to 150. The pelvis (root) is excluded: it carries
+#: the heading.
+JOINT_LIMITS_DEG: dict[str, float] = {
+    "left_hip": 125, "right_hip": 125, "spine1": 30, "left_knee": 150, "right_knee": 150,
+    "spine2": 30, "left_ankle": 45, "right_ankle": 45, "spine3": 30, "left_foot": 40,
+    "right_foot": 40, "neck": 45, "left_collar": 25, "right_collar": 25, "head": 50,
+    "left_shoulder": 180, "right_shoulder": 180, "left_elbow": 150, "right_elbow": 150,
+    "left_wrist": 80, "right_wrist": 80, "left_hand": 30, "right_hand": 30,
+}
+
+#: Standing rest pose: arms hanging slightly away from the trunk, elbows softly bent.
+STANDING: dict[str, float] = {"l_sh_elev": 8.0, "r_sh_elev": 8.0, "l_elbow": 10.0, "r_elbow": 10.0}
+
+
+# --------------------------------------------------------------------------- pose assembly
+def body_pose(par: dict[str, np.ndarray], T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations from pose parameters (degrees; a missing one is its STANDING value or 0).
+
+    Parameters (``s`` is ``l`` or ``r``; the right side uses the mirror image of the left formula,
+    so the same positive value means the same anatomical motion on both sides):
+    pelvis_tilt (forward), pelvis_yaw (turn left), pelvis_roll; spine_flex (forward bend),
+    spine_twist (turn left), spine_side (bend right), spread evenly over spine1..3; neck_flex,
+    neck_turn, head_flex, head_turn, head_side; s_hip_flex, s_hip_abd (outwards), s_hip_rot;
+    s_knee (flexion); s_ankle (dorsiflexion), s_ankle_inv (inversion, foot sole inwards); s_toe
+    (toe extension); s_collar_elev; s_sh_elev (from hanging: 90 = T-pose, 180 = overhead),
+    s_sh_flex (forwards about the lateral axis), s_sh_horiz (horizontal flexion), s_elbow
+    (flexion), s_wrist (flexion).
+
+    Returns ``R_local`` (T, 24, 3, 3) (row 0 identity) and ``R_pelvis_C`` (T, 3, 3), the pelvis
+    rotation in C that :func:`._motion.root_rotation` puts under the heading.
+    """
+    def g(name: str) -> np.ndarray:
+        v = par.get(name, STANDING.get(name, 0.0))
+        return deg(np.broadcast_to(np.asarray(v, dtype=float), (T,)))
+
+    R = identity_pose(T)
+    R_pelvis = ry(g("pelvis_yaw")) @ rz(g("pelvis_roll")) @ rx(g("pelvis_tilt"))
+    spine = ry(g("spine_twist") / 3) @ rz(g("spine_side") / 3) @ rx(g("spine_flex") / 3)
+    for j in ("spine1", "spine2", "spine3"):
+        R[:, J[j]] = spine
+    R[:, J["neck"]] = ry(g("neck_turn")) @ rx(g("neck_flex"))
+    R[:, J["head"]] = ry(g("head_turn")) @ rz(g("head_side")) @ rx(g("head_flex"))
+    for s, side in (("l", "left"), ("r", "right")):
+        f = (lambda M: M) if s == "l" else mirror
+        R[:, J[f"{side}_hip"]] = f(ry(g(f"{s}_hip_rot")) @ rz(g(f"{s}_hip_abd"))
+                                   @ rx(-g(f"{s}_hip_flex")))
+        R[:, J[f"{side}_knee"]] = f(rx(g(f"{s}_knee")))
+        R[:, J[f"{side}_ankle"]] = f(rz(-g(f"{s}_ankle_inv")) @ rx(-g(f"{s}_ankle")))
+        R[:, J[f"{side}_foot"]] = f(rx(-g(f"{s}_toe")))
+        R[:, J[f"{side}_collar"]] = f(rz(g(f"{s}_collar_elev")))
+        R[:, J[f"{side}_shoulder"]] = f(
+            ry(-g(f"{s}_sh_horiz")) @ rx(-g(f"{s}_sh_flex")) @ rz(g(f"{s}_sh_elev") - np.pi / 2)
+        )
+        R[:, J[f"{side}_elbow"]] = f(ry(-g(f"{s}_elbow")))
+        R[:, J[f"{side}_wrist"]] = f(rz(-g(f"{s}_wrist")))
+    return R, R_pelvis
+
+
+def keyframe_track(t: np.ndarray, times, values) -> np.ndarray:
+    """(T,) C2 track through keyframes: holds each value, quintic-smoothstep transitions between
+    consecutive keyframes (zero velocity and acceleration at every keyframe)."""
+    times = np.asarray(times, dtype=float)
+    values = np.asarray(values, dtype=float)
+    if times.size == 1:
+        return np.full(t.shape, values[0])
+    dv = np.diff(values)
+    span = np.maximum(np.diff(times), 1e-9)
+    return values[0] + np.sum(dv * smoothstep((t[:, None] - times[:-1]) / span), axis=1)
+
+
+def keyframe_pose(t: np.ndarray,
+                  keys: list[tuple[float, dict[str, float]]]) -> dict[str, np.ndarray]:
+    """Pose-parameter tracks from keyframes ``[(time_s, {param: deg}), ...]`` (sorted by time).
+
+    A parameter missing from a keyframe takes its STANDING value there (0 when not listed)."""
+    names = sorted({k for _, p in keys for k in p})
+    times = [k[0] for k in keys]
+    return {n: keyframe_track(t, times, [p.get(n, STANDING.get(n, 0.0)) for _, p in keys])
+            for n in names}
+
+
+def flat_feet(par: dict[str, np.ndarray], T: int) -> None:
+    """Set each ankle so the foot stays level: ``ankle = knee - hip_flex + pelvis_tilt - plantar``
+    (the foot's pitch is the sum of the chain's sagittal angles); ``s_plantar`` (deg, toes down)
+    tilts it on purpose, e.g. standing on the toes at take-off. The hips also rotate against
+    ``pelvis_yaw`` so the feet keep their direction."""
+    tilt = np.broadcast_to(par.get("pelvis_tilt", 0.0), (T,))
+    yaw = np.broadcast_to(par.get("pelvis_yaw", 0.0), (T,))
+    # the legs turn against the pelvis so the feet keep pointing where they stand
+    par["l_hip_rot"] = np.broadcast_to(par.get("l_hip_rot", 0.0), (T,)) - yaw
+    par["r_hip_rot"] = np.broadcast_to(par.get("r_hip_rot", 0.0), (T,)) + yaw
+    for s in ("l", "r"):
+        par[f"{s}_ankle"] = (np.broadcast_to(par.get(f"{s}_knee", 0.0), (T,))
+                             - np.broadcast_to(par.get(f"{s}_hip_flex", 0.0), (T,)) + tilt
+                             - np.broadcast_to(par.get(f"{s}_plantar", 0.0), (T,)))
+
+
+def heading_schedule(t: np.ndarray, psi0: float,
+                     turns: list[tuple[float, float, float]]) -> np.ndarray:
+    """(T,) heading, rad: ``psi0`` plus each turn ``(start_s, duration_s, angle_rad)`` as a C2
+    smoothstep (turn rate rises and falls smoothly)."""
+    psi = np.full(t.shape, float(psi0))
+    for start, dur, ang in turns:
+        psi = psi + ang * smoothstep((t - start) / dur)
+    return psi
+
+
+def add_scaled(par: dict[str, np.ndarray], extra: dict[str, np.ndarray], scale) -> None:
+    """``par[k] += scale * extra[k]`` (missing entries start from their STANDING value)."""
+    for k, v in extra.items():
+        base = par.get(k, STANDING.get(k, 0.0))
+        par[k] = base + scale * v
+
+
+# --------------------------------------------------------------------------- gait
+def periodic_curve(table, phase: np.ndarray) -> np.ndarray:
+    """Trigonometric interpolation of one gait cycle sampled at equal phase steps.
+
+    table: (K,) values at phases 0, 1/K, ..., (K-1)/K (cycles); returns the smooth (infinitely
+    differentiable) periodic curve through them at ``phase`` (any shape)."""
+    v = np.asarray(table, dtype=float)
+    K = v.size
+    c = np.fft.rfft(v) / K
+    ph = 2.0 * np.pi * np.asarray(phase, dtype=float)[..., None]
+    k = np.arange(c.size)
+    w = np.where((k == 0) | ((K % 2 == 0) & (k == K // 2)), 1.0, 2.0)
+    return np.sum(w * (c.real * np.cos(k * ph) - c.imag * np.sin(k * ph)), axis=-1)
+
+
+@dataclass(frozen=True)
+class GaitStyle:
+    """Joint-angle curves of one gait, degrees, tabulated every 10 % of the stride (phase 0 = left
+    heel strike) and interpolated by :func:`periodic_curve`. ``hip`` is the thigh's flexion (the
+    pelvis is kept level), ``knee`` flexion, ``ankle`` dorsiflexion; after Winter (2009), ch. 1
+    normative walking data, and Novacheck (1998) for running, rounded. ``progressive=False``
+    steps on the spot: the tables are zero and ``lift`` (deg) raises each thigh in turn."""
+
+    hip: tuple[float, ...] = (17, 13, 6, -3, -11, -16, -10, 13, 28, 25)
+    knee: tuple[float, ...] = (4, 16, 12, 5, 4, 10, 38, 58, 30, 8)
+    ankle: tuple[float, ...] = (0, -4, 4, 9, 10, 4, -16, -5, 2, 2)
+    arm_amp: float = 16.0
+    elbow_mean: float = 14.0
+    elbow_amp: float = 12.0
+    sh_elev: float = 8.0
+    pelvis_yaw: float = 4.0
+    pelvis_roll: float = 3.0
+    trunk_lean: float = 3.0
+    progressive: bool = True
+    lift: float = 0.0  # on-the-spot hip lift, deg
+
+
+_ZERO = (0,) * 10
+WALK = GaitStyle()
+JOG = GaitStyle(hip=(25, 18, 5, -10, -18, -12, 5, 25, 35, 32),
+                knee=(15, 35, 30, 18, 20, 45, 85, 100, 70, 30),
+                ankle=(5, 12, 15, 5, -20, -15, 0, 5, 8, 6),
+                arm_amp=28.0, elbow_mean=80.0, elbow_amp=12.0, sh_elev=12.0, pelvis_yaw=6.0,
+                pelvis_roll=4.0, trunk_lean=8.0)
+STEP_ON_SPOT = GaitStyle(hip=_ZERO, knee=(2,) * 10, ankle=_ZERO, arm_amp=6.0, elbow_mean=12.0,
+                         elbow_amp=4.0, pelvis_yaw=2.0, pelvis_roll=3.0, trunk_lean=1.0,
+                         progressive=False, lift=22.0)
+HIGH_KNEES = GaitStyle(hip=_ZERO, knee=(3,) * 10, ankle=_ZERO, arm_amp=35.0, elbow_mean=85.0,
+                       elbow_amp=10.0, sh_elev=10.0, pelvis_yaw=3.0, pelvis_roll=3.0,
+                       trunk_lean=4.0, progressive=False, lift=75.0)
+
+
+def gait_params(phase: np.ndarray, act: np.ndarray, style: GaitStyle, stride_scale: float = 1.0,
+                jitter: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Pose parameters (deg, (T,)) of a gait at stride ``phase`` (cycles) and activity ``act``
+    (0 = standing still, 1 = full gait). ``stride_scale`` scales the sagittal hip excursion (the
+    stride length; the knee follows with its square root); ``jitter`` (6,) multiplies (hip, knee,
+    ankle, arm, pelvis, trunk) amplitudes."""
+    jt = np.ones(6) if jitter is None else np.asarray(jitter, dtype=float)
+    par: dict[str, np.ndarray] = {}
+    for s, off in (("l", 0.0), ("r", 0.5)):
+        ph = phase + off
+        c = np.cos(2 * np.pi * (ph + 0.05))  # -1 when this thigh is furthest back
+        lift = style.lift * bump(ph, 0.72, 3.0)
+        hip = stride_scale * periodic_curve(style.hip, ph) + lift
+        knee = np.sqrt(stride_scale) * periodic_curve(style.knee, ph) + 1.5 * lift
+        ankle = periodic_curve(style.ankle, ph) - 0.25 * lift
+        arm = -style.arm_amp * c
+        elbow = style.elbow_mean + style.elbow_amp * 0.5 * (1.0 - c)
+        par[f"{s}_hip_flex"] = act * jt[0] * hip
+        par[f"{s}_knee"] = act * jt[1] * knee
+        par[f"{s}_ankle"] = act * jt[2] * ankle
+        par[f"{s}_sh_flex"] = act * jt[3] * arm
+        par[f"{s}_elbow"] = STANDING[f"{s}_elbow"] + act * (elbow - STANDING[f"{s}_elbow"])
+        sh0 = STANDING[f"{s}_sh_elev"]
+        par[f"{s}_sh_elev"] = sh0 + act * (style.sh_elev - sh0)
+    c0 = np.cos(2 * np.pi * (phase + 0.05))
+    par["pelvis_yaw"] = -act * jt[4] * style.pelvis_yaw * c0
+    par["spine_twist"] = act * jt[4] * 0.9 * style.pelvis_yaw * c0
+    # the pelvis drops on the swing side, twice per stride
+    par["pelvis_roll"] = act * jt[4] * style.pelvis_roll * np.sin(4 * np.pi * (phase + 0.05))
+    par["spine_side"] = -0.8 * par["pelvis_roll"]
+    par["spine_flex"] = act * jt[5] * style.trunk_lean
+    par["neck_flex"] = -0.6 * par["spine_flex"]
+    return par
+
+
+def _stride_speed(style: GaitStyle, stride_hz: float, scale: float, skeleton: Skeleton) -> float:
+    """Speed (m/s) this gait reaches at full activity: one steady stride, feet planted."""
+    fps = 100.0
+    t = np.arange(int(round(fps / stride_hz)) + 1) / fps
+    par = gait_params(t * stride_hz, np.ones_like(t), style, scale)
+    R, R_pel = body_pose(par, t.size)
+    R[:, 0] = root_rotation(np.zeros(t.size), R_pel)
+    tr = ground_translation(skeleton, R, fps, smooth_s=0.0)
+    return float(np.linalg.norm(tr[-1, :2] - tr[0, :2]) * stride_hz)
+
+
+def calibrate_stride(style: GaitStyle, stride_hz: float, speed_mps: float,
+                     skeleton: Skeleton) -> float:
+    """Stride scale giving ``speed_mps`` at ``stride_hz`` (two proportional steps), 0.3..1.5."""
+    s = 1.0
+    for _ in range(2):
+        v = _stride_speed(style, stride_hz, s, skeleton)
+        s = float(np.clip(s * speed_mps / max(v, 1e-3), 0.3, 1.5))
+    return s
+
+
+def walking_stride_hz(speed_mps: float) -> float:
+    """Stride frequency (Hz, two steps) of comfortable walking: ~0.92 Hz at 1.3 m/s, rising with
+    speed as cadence ~ v^0.4 (Grieve & Gear 1966 style power law)."""
+    return 0.92 * (max(speed_mps, 0.2) / 1.3) ** 0.4
+
+
+# --------------------------------------------------------------------------- clip parameters
+@dataclass
+class ClipParams:
+    """Parameters every clip shares."""
+
+    duration_s: float = 20.0
+    heading_deg: float = 0.0  #: initial heading psi, deg (0 faces W's -y; see module docstring)
+    still_s: float = 1.0  #: still time at the start and the end, s
+    ramp_s: float = 1.0  #: C2 ramp from rest into the motion (and back), s
+    height_m: float = 1.75  #: stature of the skeleton the feet are planted with, m
+    centre_xy: tuple[float, float] = (0.0, 0.0)  #: the path's bounding box is centred here, m
+
+
+@dataclass
+class WalkStraightParams(ClipParams):
+    speed_mps: float = 1.25
+    stride_hz: float | None = None  #: None: from the speed (walking_stride_hz)
+    arm_swing_deg: float = 16.0
+
+
+@dataclass
+class WalkTurnsParams(ClipParams):
+    duration_s: float = 24.0
+    speed_mps: float = 1.1
+    stride_hz: float | None = None
+    turn_deg: float = 90.0  #: size of each turn, deg (sign: the pattern's)
+    turn_s: float = 1.6  #: duration of each turn, s
+    straight_s: float = 1.0  #: straight walking between turns, s
+    #: turn directions, repeated: +1 left, -1 right; the default walks a figure of eight of squares
+    pattern: tuple[int, ...] = (1, 1, 1, 1, -1, -1, -1, -1)
+    turn_jitter_deg: float = 15.0  #: seeded random change of each turn's size, deg (std)
+    arm_swing_deg: float = 16.0
+
+
+@dataclass
+class JogParams(ClipParams):
+    duration_s: float = 22.0
+    speed_mps: float = 2.6
+    stride_hz: float = 1.4
+    straight_s: float = 1.6
+    turn_s: float = 2.2  #: each 180 deg turn of the oval track, s
+    pattern: tuple[int, ...] = (1, 1, -1, -1)
+    flight_m: float = 0.03  #: extra lift of the body in each flight phase, m
+
+
+@dataclass
+class TurnInPlaceParams(ClipParams):
+    duration_s: float = 24.0
+    turn_rate_dps: float = 60.0  #: mean turn rate of each turn, deg/s
+    turns_deg: tuple[float, ...] = (360.0, -360.0, 180.0, -270.0)
+    pause_s: float = 0.8  #: stepping without turning between turns, s
+    stride_hz: float = 0.9
+
+
+@dataclass
+class HighKneesParams(ClipParams):
+    stride_hz: float = 1.1
+    knee_lift_deg: float = 75.0  #: hip flexion at the top of each lift, deg
+    turn_deg: float = 90.0  #: slow turn over the whole clip, deg
+
+
+@dataclass
+class ArmGesturesParams(ClipParams):
+    gesture_s: float = 2.6  #: time per gesture (move, hold / wave, return), s
+    wave_hz: float = 1.6
+    amplitude: float = 1.0  #: scales every gesture's joint excursion
+    #: gesture names, repeated to fill the clip (see ``_GESTURES``)
+    sequence: tuple[str, ...] = ("wave_left", "reach_forward_right", "point_left",
+                                 "reach_up_both", "wave_right", "reach_across_left",
+                                 "point_right", "reach_forward_both", "reach_across_right")
+
+
+@dataclass
+class SquatParams(ClipParams):
+    duration_s: float = 22.0
+    rep_s: float = 3.0  #: one repetition (down, hold, up), s
+    depth: float = 1.0  #: 1 = deep squat (knee ~110 deg)
+    sit_stand_every: int = 3  #: every n-th repetition is a sit-to-stand instead of a squat
+    turn_between_deg: float = 0.0  #: pelvis-led turn in the stance between reps (0 = none)
+
+
+@dataclass
+class JumpParams(ClipParams):
+    duration_s: float = 22.0
+    rep_s: float = 2.6
+    flight_s: float = 0.42  #: time in the air, s
+    jump_height_m: float = 0.12  #: extra lift of the body at the apex, m
+    forward_m: float = 0.6  #: distance of a forward jump, m
+    turn_deg: float = 90.0  #: heading change of a turning jump, deg
+    pattern: tuple[str, ...] = ("up", "forward", "turn_left", "up", "forward", "turn_right")
+
+
+@dataclass
+class IdleParams(ClipParams):
+    sway_s: float = 7.0  #: period of the side-to-side weight shift, s
+    sway_deg: float = 4.0
+    head_turn_deg: float = 40.0
+    head_nod_deg: float = 15.0
+    trunk_deg: float = 10.0
+
+
+@dataclass
+class BoxingParams(ClipParams):
+    punch_s: float = 0.9  #: one punch (extend, retract), s
+    bounce_hz: float = 1.6  #: the guard's bounce, Hz
+    #: punches, repeated: jab (left straight), cross (right straight), hook_left, hook_right,
+    #: upper_right
+    combo: tuple[str, ...] = ("jab", "jab", "cross", "hook_left", "cross", "upper_right", "jab",
+                              "hook_right")
+    rest_s: float = 0.8  #: guard between combos, s
+
+
+# --------------------------------------------------------------------------- builders
+@dataclass
+class _Frame:
+    """Shared per-clip time base."""
+
+    t: np.ndarray
+    act: np.ndarray
+    fps: float
+    p: ClipParams
+    rng: np.random.Generator
+    skeleton: Skeleton = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.skeleton = default_skeleton(self.p.height_m)
+
+    @property
+    def T(self) -> int:
+        return self.t.size
+
+    @property
+    def t_on(self) -> float:
+        """When the full motion starts, s."""
+        return self.p.still_s + self.p.ramp_s
+
+    @property
+    def t_off(self) -> float:
+        return self.p.duration_s - self.p.still_s - self.p.ramp_s
+
+
+def _finish(name: str, fr: _Frame, par: dict[str, np.ndarray], psi: np.ndarray, *,
+            air_m: np.ndarray | None = None, extra_xy: np.ndarray | None = None,
+            seed: int = 0, info: dict | None = None) -> MotionClip:
+    R, R_pel = body_pose(par, fr.T)
+    R[:, 0] = root_rotation(psi, R_pel)
+    trans = ground_translation(fr.skeleton, R, fr.fps, air_m=air_m, extra_xy=extra_xy)
+    trans = centre_path(trans, fr.p.centre_xy)
+    meta = {"params": _params_dict(fr.p), "seed": int(seed), "heading_convention":
+            "root = rot_z(psi) @ R_x(90 deg); heading psi faces (sin psi, -cos psi, 0) in W"}
+    if info:
+        meta.update(info)
+    return MotionClip(name=name, joint_q=pose_to_quat(R), trans=trans, fps=fr.fps,
+                      source="procedural", meta=meta)
+
+
+def _params_dict(p: ClipParams) -> dict:
+    out = {}
+    for f in fields(p):
+        v = getattr(p, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def _walk_common(name: str, fr: _Frame, speed: float, stride_hz: float | None, arm_swing: float,
+                 psi: np.ndarray, seed: int, style: GaitStyle = WALK) -> MotionClip:
+    f = walking_stride_hz(speed) if stride_hz is None else stride_hz
+    f *= 1.0 + 0.03 * fr.rng.standard_normal()
+    style = GaitStyle(**{**style.__dict__, "arm_amp": arm_swing})
+    scale = calibrate_stride(style, f, speed, fr.skeleton)
+    jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
+    phase = fr.rng.uniform() + f * fr.t
+    par = gait_params(phase, fr.act, style, scale, jit)
+    return _finish(name, fr, par, psi, seed=seed,
+                   info={"speed_mps": speed, "stride_hz": f, "stride_scale": scale})
+
+
+def build_walk_straight(fr: _Frame, p: WalkStraightParams, seed: int) -> MotionClip:
+    psi = np.full(fr.T, deg(p.heading_deg))
+    return _walk_common("walk_straight", fr, p.speed_mps, p.stride_hz, p.arm_swing_deg, psi, seed)
+
+
+def _turn_list(fr: _Frame, start: float, straight_s: float, turn_s: float, pattern,
+               angle_deg: float, jitter_deg: float) -> list[tuple[float, float, float]]:
+    turns, t0, k = [], start + straight_s, 0
+    while t0 + turn_s <= fr.t_off + 1e-9 and pattern:
+        ang = angle_deg + jitter_deg * fr.rng.standard_normal()
+        turns.append((t0, turn_s, deg(ang) * np.sign(pattern[k % len(pattern)])))
+        t0 += turn_s + straight_s
+        k += 1
+    return turns
+
+
+def build_walk_turns(fr: _Frame, p: WalkTurnsParams, seed: int) -> MotionClip:
+    turns = _turn_list(fr, fr.t_on, p.straight_s, p.turn_s, p.pattern, p.turn_deg,
+                       p.turn_jitter_deg)
+    psi = heading_schedule(fr.t, deg(p.heading_deg), turns)
+    return _walk_common("walk_turns", fr, p.speed_mps, p.stride_hz, p.arm_swing_deg, psi, seed)
+
+
+def build_jog(fr: _Frame, p: JogParams, seed: int) -> MotionClip:
+    turns = _turn_list(fr, fr.t_on, p.straight_s, p.turn_s, p.pattern, 180.0, 0.0)
+    psi = heading_schedule(fr.t, deg(p.heading_deg), turns)
+    f = p.stride_hz * (1.0 + 0.03 * fr.rng.standard_normal())
+    scale = calibrate_stride(JOG, f, p.speed_mps, fr.skeleton)
+    jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
+    phase = fr.rng.uniform() + f * fr.t
+    par = gait_params(phase, fr.act, JOG, scale, jit)
+    # flight twice per stride, between the toe-off of one foot and the strike of the other
+    air = p.flight_m * fr.act * (bump(phase, 0.44, 25.0) + bump(phase, 0.94, 25.0))
+    return _finish("jog", fr, par, psi, air_m=air, seed=seed,
+                   info={"speed_mps": p.speed_mps, "stride_hz": f, "stride_scale": scale})
+
+
+def build_turn_in_place(fr: _Frame, p: TurnInPlaceParams, seed: int) -> MotionClip:
+    turns, t0 = [], fr.t_on
+    for ang in p.turns_deg:
+        dur = abs(ang) / max(p.turn_rate_dps, 1e-3)
+        if t0 + dur > fr.t_off + 1e-9:
+            break
+        turns.append((t0, dur, deg(ang)))
+        t0 += dur + p.pause_s
+    psi = heading_schedule(fr.t, deg(p.heading_deg), turns)
+    phase = fr.rng.uniform() + p.stride_hz * fr.t
+    jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
+    par = gait_params(phase, fr.act, STEP_ON_SPOT, 1.0, jit)
+    return _finish("turn_in_place", fr, par, psi, seed=seed)
+
+
+def build_high_knees(fr: _Frame, p: HighKneesParams, seed: int) -> MotionClip:
+    style = GaitStyle(**{**HIGH_KNEES.__dict__, "lift": p.knee_lift_deg})
+    phase = fr.rng.uniform() + p.stride_hz * fr.t
+    jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
+    par = gait_params(phase, fr.act, style, 1.0, jit)
+    turn = (fr.t_on, fr.t_off - fr.t_on, deg(p.turn_deg))
+    psi = heading_schedule(fr.t, deg(p.heading_deg), [turn])
+    return _finish("high_knees", fr, par, psi, seed=seed)
+
+
+# Gestures: keyframe poses of the gesturing arm(s), degrees. "L" / "R" in a key stand for the
+# side; "_left" / "_right" gestures use that arm, "_both" both arms.
+_GESTURES: dict[str, dict[str, float]] = {
+    "wave": {"X_sh_elev": 145.0, "X_sh_flex": 15.0, "X_elbow": 55.0, "X_wrist": 10.0,
+             "head_turn_X": 15.0},
+    "reach_forward": {"X_sh_flex": 90.0, "X_sh_elev": 5.0, "X_elbow": 8.0, "spine_flex": 15.0},
+    "point": {"X_sh_elev": 90.0, "X_sh_flex": 25.0, "X_elbow": 5.0, "head_turn_X": 35.0},
+    "reach_up": {"X_sh_elev": 165.0, "X_sh_flex": 10.0, "X_elbow": 10.0, "neck_flex": -15.0},
+    "reach_across": {"X_sh_flex": 80.0, "X_sh_horiz": 40.0, "X_elbow": 15.0,
+                     "spine_twist_X": -20.0, "head_turn_X": -25.0},
+}
+
+
+def _gesture_pose(name: str, amplitude: float) -> tuple[dict[str, float], bool, list[str]]:
+    base, _, side = name.rpartition("_")
+    if side not in ("left", "right", "both") or base not in _GESTURES:
+        raise ValueError(f"unknown gesture {name!r}; known: "
+                         f"{[g + s for g in _GESTURES for s in ('_left', '_right', '_both')]}")
+    sides = ["l", "r"] if side == "both" else [side[0]]
+    pose: dict[str, float] = {}
+    for k, v in _GESTURES[base].items():
+        for s in sides:
+            sign = 1.0 if s == "l" else -1.0
+            if k.startswith("X_"):
+                key = f"{s}_{k[2:]}"
+                std = STANDING.get(key, 0.0)
+                pose[key] = std + amplitude * (v - std)
+            elif k.endswith("_X"):  # whole-body turn towards the gesturing side
+                if side != "both":
+                    pose[k[:-2]] = amplitude * v * sign
+            else:
+                pose[k] = amplitude * v
+    return pose, base == "wave", sides
+
+
+def build_arm_gestures(fr: _Frame, p: ArmGesturesParams, seed: int) -> MotionClip:
+    keys: list[tuple[float, dict[str, float]]] = [(0.0, {}), (fr.t_on - p.ramp_s, {})]
+    waves = []
+    t0, k = fr.t_on - p.ramp_s, 0
+    g = p.gesture_s
+    while t0 + g <= fr.t_off + p.ramp_s + 1e-9 and p.sequence:
+        name = p.sequence[k % len(p.sequence)]
+        amp = p.amplitude * (1.0 + 0.08 * fr.rng.standard_normal())
+        pose, is_wave, sides = _gesture_pose(name, amp)
+        keys += [(t0 + 0.3 * g, pose), (t0 + 0.7 * g, pose), (t0 + g, {})]
+        if is_wave:
+            waves.append((t0 + 0.3 * g, t0 + 0.7 * g, sides, amp))
+        t0 += g
+        k += 1
+    keys.append((p.duration_s, {}))
+    par = keyframe_pose(fr.t, keys)
+    for start, end, sides, amp in waves:
+        w = window(fr.t, start, end, 0.25 * (end - start))
+        osc = 25.0 * amp * w * np.sin(2 * np.pi * p.wave_hz * (fr.t - start))
+        for s in sides:
+            add_scaled(par, {f"{s}_elbow": osc, f"{s}_sh_horiz": 0.4 * osc}, 1.0)
+    _idle_layer(fr, par, sway_s=6.0, sway_deg=2.0, head_deg=8.0, trunk_deg=3.0)
+    psi = np.full(fr.T, deg(p.heading_deg))
+    return _finish("arm_gestures", fr, par, psi, seed=seed)
+
+
+def _idle_layer(fr: _Frame, par: dict[str, np.ndarray], sway_s: float, sway_deg: float,
+                head_deg: float, trunk_deg: float, nod_deg: float | None = None) -> None:
+    """Add slow, seeded, smooth standing motion: weight shift, head and trunk movement."""
+    t, a, rng = fr.t, fr.act, fr.rng
+
+    def slow(amp: float, base_hz: float) -> np.ndarray:  # sum of three incommensurate sines
+        hz = base_hz * np.array([1.0, 1.618, 2.414]) * (1 + 0.1 * rng.standard_normal(3))
+        ph = rng.uniform(0, 2 * np.pi, 3)
+        wts = np.array([0.6, 0.3, 0.15])
+        return amp * np.sum(wts * np.sin(2 * np.pi * hz * t[:, None] + ph), axis=1) / 1.05
+
+    sway = sway_deg * a * np.sin(2 * np.pi * t / sway_s + rng.uniform(0, 2 * np.pi))
+    # both legs tilt together (left abducts, right adducts): the pelvis shifts over one foot
+    add_scaled(par, {"l_hip_abd": sway, "r_hip_abd": -sway, "l_ankle_inv": sway,
+                     "r_ankle_inv": -sway, "spine_side": 0.5 * sway}, 1.0)
+    add_scaled(par, {"head_turn": slow(head_deg, 0.12), "neck_turn": slow(0.5 * head_deg, 0.12),
+                     "head_flex": slow(nod_deg if nod_deg is not None else 0.4 * head_deg, 0.15),
+                     "spine_twist": slow(trunk_deg, 0.08), "spine_flex": slow(trunk_deg, 0.07)},
+                a)
+
+
+def build_idle(fr: _Frame, p: IdleParams, seed: int) -> MotionClip:
+    par: dict[str, np.ndarray] = {}
+    _idle_layer(fr, par, p.sway_s, p.sway_deg, p.head_turn_deg, p.trunk_deg, p.head_nod_deg)
+    arm = 6.0 * fr.act * np.sin(2 * np.pi * 0.2 * fr.t + fr.rng.uniform(0, 6.3))
+    add_scaled(par, {"l_sh_flex": arm, "r_sh_flex": -0.7 * arm, "l_elbow": 0.5 * np.abs(arm)}, 1.0)
+    psi = np.full(fr.T, deg(p.heading_deg))
+    return _finish("idle", fr, par, psi, seed=seed)
+
+
+_SQUAT = {"pelvis_tilt": 25.0, "l_hip_flex": 105.0, "r_hip_flex": 105.0, "l_knee": 115.0,
+          "r_knee": 115.0, "spine_flex": 15.0, "neck_flex": -20.0,
+          "l_sh_flex": 80.0, "r_sh_flex": 80.0, "l_elbow": 20.0, "r_elbow": 20.0,
+          }
+_SIT = {"pelvis_tilt": 10.0, "l_hip_flex": 95.0, "r_hip_flex": 95.0, "l_knee": 90.0,
+        "r_knee": 90.0, "spine_flex": 5.0, "l_sh_flex": 10.0, "r_sh_flex": 10.0,
+        "l_elbow": 60.0, "r_elbow": 60.0}
+_SIT_RISE = {"pelvis_tilt": 30.0, "l_hip_flex": 110.0, "r_hip_flex": 110.0, "l_knee": 95.0,
+             "r_knee": 95.0, "spine_flex": 20.0, "neck_flex": -25.0,
+             "l_sh_flex": 40.0, "r_sh_flex": 40.0, "l_elbow": 30.0, "r_elbow": 30.0}
+
+
+def _scale_pose(pose: dict[str, float], s: float) -> dict[str, float]:
+    return {k: STANDING.get(k, 0.0) + s * (v - STANDING.get(k, 0.0)) for k, v in pose.items()}
+
+
+def build_squat(fr: _Frame, p: SquatParams, seed: int) -> MotionClip:
+    keys: list[tuple[float, dict[str, float]]] = [(0.0, {}), (fr.t_on - p.ramp_s, {})]
+    t0, k, r = fr.t_on - p.ramp_s, 0, p.rep_s
+    while t0 + r <= fr.t_off + p.ramp_s + 1e-9:
+        d = p.depth * (1.0 + 0.05 * fr.rng.standard_normal())
+        if p.sit_stand_every and (k + 1) % p.sit_stand_every == 0:
+            keys += [(t0 + 0.35 * r, _scale_pose(_SIT, d)), (t0 + 0.6 * r, _scale_pose(_SIT, d)),
+                     (t0 + 0.75 * r, _scale_pose(_SIT_RISE, d)), (t0 + r, {})]
+        else:
+            sq = _scale_pose(_SQUAT, d)
+            keys += [(t0 + 0.4 * r, sq), (t0 + 0.55 * r, sq), (t0 + r, {})]
+        t0 += r
+        k += 1
+    keys.append((p.duration_s, {}))
+    par = keyframe_pose(fr.t, keys)
+    flat_feet(par, fr.T)
+    add_scaled(par, {"head_turn": 10.0 * np.sin(2 * np.pi * 0.1 * fr.t)}, fr.act)
+    psi = np.full(fr.T, deg(p.heading_deg))
+    return _finish("squat", fr, par, psi, seed=seed)
+
+
+_CROUCH = {"pelvis_tilt": 20.0, "l_hip_flex": 75.0, "r_hip_flex": 75.0, "l_knee": 90.0,
+           "r_knee": 90.0, "spine_flex": 15.0, "neck_flex": -15.0,
+           "l_sh_flex": -45.0, "r_sh_flex": -45.0, "l_elbow": 20.0, "r_elbow": 20.0}
+_TAKEOFF = {"l_hip_flex": 0.0, "r_hip_flex": 0.0, "l_knee": 3.0, "r_knee": 3.0,
+            "l_plantar": 30.0, "r_plantar": 30.0, "l_toe": 20.0, "r_toe": 20.0, "spine_flex": 0.0,
+            "l_sh_flex": 140.0, "r_sh_flex": 140.0, "l_elbow": 15.0, "r_elbow": 15.0}
+_AIR = {"l_hip_flex": 15.0, "r_hip_flex": 15.0, "l_knee": 25.0, "r_knee": 25.0,
+        "l_plantar": 15.0, "r_plantar": 15.0, "l_sh_flex": 120.0, "r_sh_flex": 120.0,
+        "l_elbow": 20.0, "r_elbow": 20.0}
+_LAND = {"pelvis_tilt": 15.0, "l_hip_flex": 55.0, "r_hip_flex": 55.0, "l_knee": 65.0,
+         "r_knee": 65.0, "spine_flex": 12.0, "neck_flex": -10.0,
+         "l_sh_flex": 40.0, "r_sh_flex": 40.0, "l_elbow": 30.0, "r_elbow": 30.0}
+
+
+def air_bump(t: np.ndarray, t0: float, t1: float, height_m: float) -> np.ndarray:
+    """(T,) C2 flight lift ``height * (1 - s^2)^3`` on [t0, t1] (s in [-1, 1]), m.
+
+    Not exactly ballistic: at the apex its acceleration is ``-6 h / (dt/2)^2`` (about -g for the
+    default 0.12 m over 0.42 s); near take-off and landing it blends with the legs' push."""
+    s = (t - 0.5 * (t0 + t1)) / (0.5 * (t1 - t0))
+    return height_m * np.clip(1.0 - s * s, 0.0, None) ** 3
+
+
+def build_jump(fr: _Frame, p: JumpParams, seed: int) -> MotionClip:
+    keys: list[tuple[float, dict[str, float]]] = [(0.0, {}), (fr.t_on - p.ramp_s, {})]
+    air = np.zeros(fr.T)
+    turns, fwd = [], []
+    t0, k, r, fl = fr.t_on - p.ramp_s, 0, p.rep_s, p.flight_s
+    while t0 + r <= fr.t_off + p.ramp_s + 1e-9 and p.pattern:
+        kind = p.pattern[k % len(p.pattern)]
+        if kind not in ("up", "forward", "turn_left", "turn_right"):
+            raise ValueError(f"jump pattern entry {kind!r} is not up | forward | turn_left | "
+                             "turn_right")
+        h = p.jump_height_m * (1.0 + 0.1 * fr.rng.standard_normal())
+        ta = t0 + 0.45 * r  # take-off
+        tl = ta + fl  # landing
+        keys += [(t0 + 0.3 * r, _CROUCH), (ta, _TAKEOFF), (0.5 * (ta + tl), _AIR), (tl, _TAKEOFF),
+                 (tl + 0.2 * r, _LAND), (t0 + r, {})]
+        air += air_bump(fr.t, ta, tl, h)
+        if kind == "forward":
+            fwd.append((ta, tl))
+        elif kind.startswith("turn"):
+            turns.append((ta, fl, deg(p.turn_deg) * (1 if kind == "turn_left" else -1)))
+        t0 += r
+        k += 1
+    keys.append((p.duration_s, {}))
+    par = keyframe_pose(fr.t, keys)
+    flat_feet(par, fr.T)
+    psi = heading_schedule(fr.t, deg(p.heading_deg), turns)
+    extra = np.zeros((fr.T, 2))
+    for ta, tl in fwd:
+        i = np.searchsorted(fr.t, ta)
+        ps = psi[min(i, fr.T - 1)]
+        extra += p.forward_m * smoothstep((fr.t - ta) / (tl - ta))[:, None] * np.array(
+            [np.sin(ps), -np.cos(ps)])
+    return _finish("jump", fr, par, psi, air_m=air, extra_xy=extra, seed=seed)
+
+
+_GUARD = {"l_sh_flex": 45.0, "r_sh_flex": 45.0, "l_sh_elev": 20.0, "r_sh_elev": 20.0,
+          "l_sh_horiz": 20.0, "r_sh_horiz": 20.0, "l_elbow": 120.0, "r_elbow": 125.0,
+          "pelvis_tilt": 5.0, "l_hip_flex": 15.0, "r_hip_flex": 15.0, "l_knee": 22.0,
+          "r_knee": 22.0, "spine_flex": 5.0, "neck_flex": -8.0, "pelvis_yaw": -15.0,
+          "spine_twist": 5.0}
+_PUNCH = {
+    "jab": {"l_sh_flex": 88.0, "l_sh_horiz": 10.0, "l_elbow": 5.0, "l_sh_elev": 10.0,
+            "spine_twist": 10.0},
+    "cross": {"r_sh_flex": 88.0, "r_sh_horiz": 15.0, "r_elbow": 5.0, "r_sh_elev": 10.0,
+              "spine_twist": -25.0, "pelvis_yaw": 5.0},
+    "hook_left": {"l_sh_flex": 60.0, "l_sh_elev": 70.0, "l_sh_horiz": 30.0, "l_elbow": 90.0,
+                  "spine_twist": -20.0},
+    "hook_right": {"r_sh_flex": 60.0, "r_sh_elev": 70.0, "r_sh_horiz": 30.0, "r_elbow": 90.0,
+                   "spine_twist": 25.0, "pelvis_yaw": 0.0},
+    "upper_right": {"r_sh_flex": 110.0, "r_elbow": 95.0, "r_sh_elev": 10.0, "spine_twist": -15.0,
+                    "spine_flex": 0.0},
+}
+
+
+def build_boxing(fr: _Frame, p: BoxingParams, seed: int) -> MotionClip:
+    keys: list[tuple[float, dict[str, float]]] = [(0.0, {}), (fr.t_on - p.ramp_s, {}),
+                                                  (fr.t_on, _GUARD)]
+    t0, k = fr.t_on + 0.3, 0
+    while t0 + p.punch_s <= fr.t_off and p.combo:
+        name = p.combo[k % len(p.combo)]
+        if name not in _PUNCH:
+            raise ValueError(f"boxing combo entry {name!r} is not one of {sorted(_PUNCH)}")
+        hit = {**_GUARD, **_PUNCH[name]}
+        keys += [(t0 + 0.3 * p.punch_s, hit), (t0 + 0.4 * p.punch_s, hit), (t0 + p.punch_s, _GUARD)]
+        t0 += p.punch_s
+        k += 1
+        if k % len(p.combo) == 0:
+            t0 += p.rest_s
+    keys += [(fr.t_off, _GUARD), (fr.t_off + p.ramp_s, {}), (p.duration_s, {})]
+    par = keyframe_pose(fr.t, keys)
+    bounce = 6.0 * fr.act * (0.5 - 0.5 * np.cos(2 * np.pi * p.bounce_hz * fr.t))
+    add_scaled(par, {"l_knee": bounce, "r_knee": bounce, "l_hip_flex": 0.5 * bounce,
+                     "r_hip_flex": 0.5 * bounce}, 1.0)
+    flat_feet(par, fr.T)
+    psi = np.full(fr.T, deg(p.heading_deg))
+    return _finish("boxing", fr, par, psi, seed=seed)
+
+
+# --------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class ClipSpec:
+    """A built-in clip: its parameters dataclass and builder."""
+
+    name: str
+    description: str
+    exercises: str
+    params: type[ClipParams]
+    build: Callable[[_Frame, ClipParams, int], MotionClip]
+
+
+SPECS: dict[str, ClipSpec] = {s.name: s for s in (
+    ClipSpec("walk_straight", "walking in a straight line at 1.25 m/s through the room centre",
+             "steady gait, constant heading, periodic leg accelerations", WalkStraightParams,
+             build_walk_straight),
+    ClipSpec("walk_turns", "walking a figure of eight of ~90 deg left and right turns",
+             "many headings, turning gait (the default clip)", WalkTurnsParams, build_walk_turns),
+    ClipSpec("jog", "jogging at 2.6 m/s around an oval, both turn directions",
+             "high accelerations, flight phases, fast heading change", JogParams, build_jog),
+    ClipSpec("turn_in_place", "stepping on the spot while turning 360 deg left, 360 right, ...",
+             "full heading coverage at one place, yaw rate with little translation",
+             TurnInPlaceParams, build_turn_in_place),
+    ClipSpec("high_knees", "marching on the spot with high knee lifts, slowly turning",
+             "large hip/knee rotations, stairs-like leg motion", HighKneesParams,
+             build_high_knees),
+    ClipSpec("arm_gestures", "standing: waving, reaching forward/up/across, pointing",
+             "large arm rotations and forearm yaw, feet still", ArmGesturesParams,
+             build_arm_gestures),
+    ClipSpec("squat", "squats and sit-to-stand repetitions",
+             "large knee/hip flexion, trunk pitch, vertical pelvis motion", SquatParams,
+             build_squat),
+    ClipSpec("jump", "countermovement jumps: on the spot, forward and with 90 deg turns",
+             "impacts and near free fall, yaw change in the air", JumpParams, build_jump),
+    ClipSpec("idle", "standing: weight shifts, looking around, trunk bends",
+             "near-static IMUs, slow head and trunk motion", IdleParams, build_idle),
+    ClipSpec("boxing", "boxing guard with jabs, crosses, hooks and uppercuts",
+             "fast arm rotations (high gyro rates), trunk twist", BoxingParams, build_boxing),
+)}
+
+
+def build(name: str, p: ClipParams, *, seed: int = 0, fps: float = 100.0) -> MotionClip:
+    """Build built-in clip ``name`` with parameters ``p`` at ``fps`` (seeded jitter)."""
+    spec = SPECS[name]
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    min_s = 2 * (p.still_s + p.ramp_s) + 0.5
+    if not (p.duration_s >= min_s):
+        raise ValueError(f"clip {name!r}: duration_s={p.duration_s} is too short, need at least "
+                         f"{min_s} s (2 x (still_s + ramp_s) + 0.5)")
+    n = int(np.floor(p.duration_s * fps + 1e-9)) + 1
+    t = np.arange(n) / fps
+    rng = np.random.default_rng([seed, sum(map(ord, name))])
+    fr = _Frame(t=t, act=envelope(t, p.duration_s, p.still_s, p.ramp_s), fps=fps, p=p, rng=rng)
+    clip = spec.build(fr, p, seed)
+    assert clip.joint_q.shape[1] == NUM_JOINTS
+    return clip
