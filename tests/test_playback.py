@@ -1,10 +1,9 @@
 """Playback physics: MuJoCo's gyro / accelerometer against closed forms and finite differences."""
 
-import mujoco
 import numpy as np
 import pytest
 
-from magshield.constants import GRAVITY_MPS2, GRAVITY_W, IMU_JOINTS, NUM_JOINTS
+from magshield.constants import GRAVITY_MPS2, GRAVITY_W, IMU_JOINTS, NUM_JOINTS, SMPL_JOINT_NAMES
 from magshield.rotations import (
     angular_velocity_from_rotations,
     quat_multiply,
@@ -16,6 +15,7 @@ from magshield.sim.playback import (
     central_qvel_qacc,
     differentiate_qpos,
     play,
+    run_sensors,
     smooth_clip_arrays,
 )
 
@@ -133,17 +133,40 @@ def test_site_positions_equal_numpy_forward_kinematics(humanoid):
     np.testing.assert_allclose(kin.R_WS, R_WS, atol=1e-9)
 
 
-def test_differentiate_qpos_equals_mujoco(humanoid):
+def test_differentiate_qpos_constant_rates(humanoid):
+    """Constant body rates and root velocity come out exactly, whatever the quaternion signs."""
     rng = np.random.default_rng(3)
-    T = 12
-    q = rotvec_to_quat(rng.normal(0, 1.0, (T, NUM_JOINTS, 3)))
+    T, dt = 12, 0.01
+    t = np.arange(T) * dt
+    omega = rng.normal(0, 2.0, (NUM_JOINTS, 3))  # body-frame rates, rad/s
+    q0 = rotvec_to_quat(rng.normal(0, 1.0, (NUM_JOINTS, 3)))
+    q = quat_multiply(q0, rotvec_to_quat(omega * t[:, None, None]))
     q[rng.random((T, NUM_JOINTS)) < 0.3] *= -1  # sign flips must not matter
-    qpos = humanoid.qpos_from_clip(q, rng.normal(size=(T, 3)))
-    v = differentiate_qpos(humanoid, qpos, 0.01)
-    ref = np.empty_like(v)
-    for i in range(T - 1):
-        mujoco.mj_differentiatePos(humanoid.model, ref[i], 0.01, qpos[i], qpos[i + 1])
-    np.testing.assert_allclose(v, ref, atol=1e-9)
+    vel = np.array([0.3, -1.2, 0.4])
+    qpos = humanoid.qpos_from_clip(q, vel * t[:, None])
+    v = differentiate_qpos(humanoid, qpos, dt)
+    m = humanoid.model
+    np.testing.assert_allclose(v[:, :3], np.broadcast_to(vel, (T - 1, 3)), atol=1e-9)
+    np.testing.assert_allclose(v[:, 3:6], np.broadcast_to(omega[0], (T - 1, 3)), atol=1e-9)
+    for j in range(1, NUM_JOINTS):
+        adr = m.jnt_dofadr[m.joint(f"{SMPL_JOINT_NAMES[j]}_ball").id]
+        np.testing.assert_allclose(v[:, adr:adr + 3], np.broadcast_to(omega[j], (T - 1, 3)),
+                                   atol=1e-9)
+
+
+@pytest.mark.parametrize("T", [2, 3, 11, 12, 16])
+def test_blocked_playback_equals_whole_clip(humanoid, monkeypatch, T):
+    import magshield.sim.playback as pb
+
+    clip = smooth_test_clip(2.0)
+    clip = MotionClip("cut", clip.joint_q[:T], clip.trans[:T], clip.fps)
+    qpos = humanoid.qpos_from_clip(clip.joint_q, clip.trans)
+    qvel, qacc = central_qvel_qacc(differentiate_qpos(humanoid, qpos, 0.01), 0.01)
+    whole = run_sensors(humanoid, qpos, qvel, qacc)
+    monkeypatch.setattr(pb, "_BLOCK", 5)  # blocks of 5 frames: edges everywhere
+    blocked = play(humanoid, clip)
+    for k, v in whole.items():
+        np.testing.assert_allclose(getattr(blocked, k), v, atol=1e-9, err_msg=k)
 
 
 def test_central_differences_of_a_parabola():

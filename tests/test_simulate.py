@@ -169,10 +169,10 @@ def test_command_line_writes_a_recording(tmp_path, capsys):
 
     out = tmp_path / "rec.npz"
     rc = main(["simulate", "--clip", clips.DEFAULT_CLIP, "--sensor", "consumer", "--seed", "3",
-               "--duration", "2", "--out", str(out)])
+               "--duration", "5", "--out", str(out)])
     assert rc == 0
     rec = Recording.load(out, require_truth=True)
     assert rec.meta["clip"] == clips.DEFAULT_CLIP and rec.meta["seed"] == 3
-    assert rec.num_frames == pytest.approx(201, abs=2)
+    assert rec.num_frames == pytest.approx(501, abs=2)
     text = capsys.readouterr().out
     assert "rec.npz" in text and "frames" in text

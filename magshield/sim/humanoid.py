@@ -181,8 +181,11 @@ class Humanoid:
         a = self.free_qpos_adr
         qpos[:, a:a + 3] = np.asarray(trans, dtype=float) + self.skeleton.rest_joints[0]
         qpos[:, a + 3:a + 7] = joint_q[:, 0]
-        cols = self.ball_qpos_adr[:, None] + np.arange(4)  # (23, 4)
-        qpos[:, cols] = joint_q[:, 1:]
+        b0 = int(self.ball_qpos_adr[0])
+        if np.array_equal(self.ball_qpos_adr, b0 + 4 * np.arange(NUM_JOINTS - 1)):
+            qpos[:, b0:b0 + 4 * (NUM_JOINTS - 1)] = joint_q[:, 1:].reshape(T, -1)  # no gather
+        else:
+            qpos[:, self.ball_qpos_adr[:, None] + np.arange(4)] = joint_q[:, 1:]
         return qpos
 
 
@@ -254,16 +257,6 @@ def build_humanoid(skeleton: Skeleton | None = None,
     for imu in IMU_NAMES:
         spec.add_sensor(name=f"acc_{imu}", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"imu_{imu}")
-    for imu in IMU_NAMES:
-        for kind, typ in (("pos", mujoco.mjtSensor.mjSENS_FRAMEPOS),
-                          ("quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT)):
-            spec.add_sensor(name=f"site{kind}_{imu}", type=typ,
-                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"imu_{imu}")
-    for name in SMPL_JOINT_NAMES:
-        for kind, typ in (("pos", mujoco.mjtSensor.mjSENS_FRAMEPOS),
-                          ("quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT)):
-            spec.add_sensor(name=f"body{kind}_{name}", type=typ,
-                            objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=name)
     model = spec.compile()
 
     site_ids = np.array([model.site(f"imu_{n}").id for n in IMU_NAMES])

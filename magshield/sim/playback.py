@@ -4,7 +4,7 @@ The clip is played at its own frame rate (:func:`magshield.sim.simulate.simulate
 to the sensor rate first). ``qpos`` comes straight from the clip; ``qvel`` and ``qacc`` come from
 finite differences on the configuration manifold, exactly as ``mujoco.mj_differentiatePos``
 defines them (free joint: world-frame linear velocity and body-frame angular velocity; ball
-joints: body-frame angular velocity), computed for all frames at once:
+joints: body-frame angular velocity):
 
 * half-step velocities ``v[t + 1/2] = differentiatePos(q[t], q[t+1]) / dt``;
 * central differences ``qvel[t] = (v[t-1/2] + v[t+1/2]) / 2`` and
@@ -15,12 +15,12 @@ joints: body-frame angular velocity), computed for all frames at once:
 Each frame then runs only the stages the sensors need, with the accelerometer's RNE stage forced
 fresh (``mj_forward`` would overwrite ``qacc`` and the accelerometer would read free fall)::
 
-    mj_kinematics, mj_comPos, mj_sensorPos, mj_comVel, mj_sensorVel,
+    mj_kinematics, mj_comPos, mj_comVel, mj_sensorVel,
     flg_rnepost = 0, mj_sensorAcc          (mj_sensorAcc runs mj_rnePostConstraint)
 
 Gyroscope and accelerometer are MuJoCo ``gyro`` / ``accelerometer`` sensors on the IMU sites;
-positions and orientations are ``framepos`` / ``framequat`` sensors on the sites and bodies. The
-accelerometer reads specific force ``R_WS^T (a_W - g_W)``.
+positions and orientations are MuJoCo's site and body poses (``site_xpos`` / ``site_xmat``,
+``xpos`` / ``xmat``). The accelerometer reads specific force ``R_WS^T (a_W - g_W)``.
 
 Smoothing: finite differences amplify jitter (a 1 mm position jitter at 100 Hz is ~40 m/s^2 of
 acceleration). Procedural clips are smooth; for captured clips ``smooth_s`` low-passes the motion
@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from ..constants import IMU_NAMES, SMPL_JOINT_NAMES
-from ..rotations import normalize, quat_conjugate, quat_multiply, quat_to_matrix, quat_to_rotvec
+from ..rotations import normalize
 from .clip import MotionClip
 from .humanoid import Humanoid
 
@@ -88,23 +88,17 @@ def smooth_clip_arrays(joint_q: np.ndarray, trans: np.ndarray, fps: float,
 
 
 def differentiate_qpos(humanoid: Humanoid, qpos: np.ndarray, dt: float) -> np.ndarray:
-    """``mj_differentiatePos`` between consecutive frames, vectorised over time.
+    """``mujoco.mj_differentiatePos`` between consecutive frames.
 
     qpos: (T, nq). Returns (T-1, nv) half-step velocities ``v[t + 1/2]`` in MuJoCo's tangent
     convention (free joint: world linear velocity, body angular velocity; ball: body angular).
     """
     m = humanoid.model
-    a = humanoid.free_qpos_adr
+    qpos = np.ascontiguousarray(qpos, dtype=float)
     v = np.empty((qpos.shape[0] - 1, m.nv))
-    dofadr = m.jnt_dofadr
-    free_dof = int(dofadr[m.joint("root").id])
-    v[:, free_dof:free_dof + 3] = (qpos[1:, a:a + 3] - qpos[:-1, a:a + 3]) / dt
-    cols = np.concatenate([[a + 3], humanoid.ball_qpos_adr])[:, None] + np.arange(4)  # (24, 4)
-    q = qpos[:, cols]  # (T, 24, 4)
-    rotvec = quat_to_rotvec(quat_multiply(quat_conjugate(q[:-1]), q[1:])) / dt  # (T-1, 24, 3)
-    ball_dof = np.array([dofadr[m.joint(f"{n}_ball").id] for n in SMPL_JOINT_NAMES[1:]])
-    dcols = np.concatenate([[free_dof + 3], ball_dof])[:, None] + np.arange(3)  # (24, 3)
-    v[:, dcols] = rotvec
+    diff = mujoco.mj_differentiatePos
+    for t in range(qpos.shape[0] - 1):
+        diff(m, v[t], dt, qpos[t], qpos[t + 1])
     return v
 
 
@@ -126,56 +120,121 @@ def central_qvel_qacc(v_half: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     return qvel, qacc
 
 
-def _sensor_slices(humanoid: Humanoid) -> dict[str, np.ndarray]:
-    """Column indices into sensordata for each output, shaped like the output's trailing dims."""
-    m = humanoid.model
+def _permute_axis1_inplace(a: np.ndarray, perm: np.ndarray) -> None:
+    """``a[:, k] = a_old[:, perm[k]]`` in place (perm a permutation of a.shape[1]), one slab of
+    scratch: reordering without a second copy of a large array."""
+    done = np.zeros(len(perm), bool)
+    for i in range(len(perm)):
+        if done[i] or perm[i] == i:
+            done[i] = True
+            continue
+        tmp = a[:, i].copy()
+        j = i
+        while True:
+            done[j] = True
+            src = int(perm[j])
+            if src == i:
+                a[:, j] = tmp
+                break
+            a[:, j] = a[:, src]
+            j = src
 
-    def cols(names: list[str], dim: int) -> np.ndarray:
-        adr = np.array([m.sensor_adr[m.sensor(n).id] for n in names])
-        return adr[:, None] + np.arange(dim)
 
-    return {
-        "gyr_S": cols([f"gyro_{n}" for n in IMU_NAMES], 3),
-        "acc_S": cols([f"acc_{n}" for n in IMU_NAMES], 3),
-        "p_W": cols([f"sitepos_{n}" for n in IMU_NAMES], 3),
-        "q_WS": cols([f"sitequat_{n}" for n in IMU_NAMES], 4),
-        "joint_p_W": cols([f"bodypos_{n}" for n in SMPL_JOINT_NAMES], 3),
-        "joint_q_W": cols([f"bodyquat_{n}" for n in SMPL_JOINT_NAMES], 4),
-    }
+class _SensorReader:
+    """MuJoCo's sensor pipeline frame by frame into preallocated (T, ...) outputs."""
+
+    def __init__(self, humanoid: Humanoid, T: int) -> None:
+        m = self.m = humanoid.model
+        self.h = humanoid
+        self.d = mujoco.MjData(m)
+        self.T = T
+        n = len(IMU_NAMES)
+        g0, a0 = int(humanoid.sensor_adr["gyro"][0]), int(humanoid.sensor_adr["acc"][0])
+        # gyro and accelerometer sensors were added in IMU order, 3 values each, back to back
+        assert np.array_equal(humanoid.sensor_adr["gyro"], g0 + 3 * np.arange(n))
+        assert np.array_equal(humanoid.sensor_adr["acc"], a0 + 3 * np.arange(n))
+        self.gyr = np.empty((T, n, 3))
+        self.acc = np.empty((T, n, 3))
+        self.site_p = np.empty((T, m.nsite, 3))
+        self.site_R = np.empty((T, m.nsite, 3, 3))
+        self.body_p = np.empty((T, m.nbody, 3))
+        self.body_R = np.empty((T, m.nbody, 3, 3))
+        self._g_view = self.d.sensordata[g0:g0 + 3 * n]
+        self._a_view = self.d.sensordata[a0:a0 + 3 * n]
+
+    def read(self, t0: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,
+             progress=None) -> None:
+        """Frames ``t0 .. t0 + len(qpos)``: (n, nq), (n, nv), (n, nv)."""
+        m, d = self.m, self.d
+        n = qpos.shape[0]
+        # Views into MjData stay valid for d's lifetime; fetching them once saves overhead.
+        d_qpos, d_qvel, d_qacc = d.qpos, d.qvel, d.qacc
+        d_gyr, d_acc = self._g_view, self._a_view
+        d_sp, d_sR, d_bp, d_bR = d.site_xpos, d.site_xmat, d.xpos, d.xmat
+        out_g = self.gyr[t0:t0 + n].reshape(n, -1)  # views: contiguous slices
+        out_a = self.acc[t0:t0 + n].reshape(n, -1)
+        out_sp = self.site_p[t0:t0 + n]
+        out_sR = self.site_R[t0:t0 + n].reshape(n, -1, 9)
+        out_bp = self.body_p[t0:t0 + n]
+        out_bR = self.body_R[t0:t0 + n].reshape(n, -1, 9)
+        kin, compos = mujoco.mj_kinematics, mujoco.mj_comPos
+        comvel, sensvel, sensacc = mujoco.mj_comVel, mujoco.mj_sensorVel, mujoco.mj_sensorAcc
+        for t in range(n):
+            d_qpos[:] = qpos[t]
+            d_qvel[:] = qvel[t]
+            d_qacc[:] = qacc[t]
+            kin(m, d)
+            compos(m, d)
+            comvel(m, d)
+            sensvel(m, d)
+            d.flg_rnepost = 0  # else mj_sensorAcc reuses the previous frame's cacc
+            sensacc(m, d)  # runs mj_rnePostConstraint: cacc from qacc, gravity as base accel.
+            out_g[t] = d_gyr
+            out_a[t] = d_acc
+            out_sp[t] = d_sp
+            out_sR[t] = d_sR
+            out_bp[t] = d_bp
+            out_bR[t] = d_bR
+        if progress is not None:
+            progress(n)
+
+    def finish(self) -> dict[str, np.ndarray]:
+        """Reorder sites to IMU order and bodies to SMPL order (MuJoCo numbers bodies depth
+        first); joint arrays are views of the reordered (T, 25, ...) buffers."""
+        m, h = self.m, self.h
+        nj = len(SMPL_JOINT_NAMES)
+        site_perm = np.concatenate(
+            [h.site_ids, np.setdiff1d(np.arange(m.nsite), h.site_ids)]).astype(int)
+        body_perm = np.concatenate(
+            [h.body_ids, np.setdiff1d(np.arange(m.nbody), h.body_ids)]).astype(int)
+        for a in (self.site_p, self.site_R):
+            _permute_axis1_inplace(a, site_perm)
+        for a in (self.body_p, self.body_R):
+            _permute_axis1_inplace(a, body_perm)
+        n = len(IMU_NAMES)
+        return {
+            "gyr_S": self.gyr, "acc_S": self.acc,
+            "p_W": self.site_p[:, :n], "R_WS": self.site_R[:, :n],
+            "joint_p_W": self.body_p[:, :nj], "joint_R_W": self.body_R[:, :nj],
+        }
 
 
 def run_sensors(humanoid: Humanoid, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,
-                progress=None) -> np.ndarray:
-    """MuJoCo's sensor pipeline frame by frame. (T, nq), (T, nv), (T, nv) -> (T, nsensordata).
+                progress=None) -> dict[str, np.ndarray]:
+    """MuJoCo's sensor pipeline frame by frame. (T, nq), (T, nv), (T, nv) in.
 
-    progress: optional callable ``progress(n_frames_done_since_last_call)`` called every 1000
-    frames (a progress bar's ``update``).
+    Returns a dict of (T, ...) arrays in IMU / SMPL order: ``gyr_S`` and ``acc_S`` (T, 6, 3)
+    from the gyro / accelerometer sensors, ``p_W`` (T, 6, 3) and ``R_WS`` (T, 6, 3, 3) from the
+    sites, ``joint_p_W`` (T, 24, 3) and ``joint_R_W`` (T, 24, 3, 3) from the bodies.
+    progress: optional callable ``progress(n_frames)`` (a progress bar's update).
     """
-    m = humanoid.model
-    d = mujoco.MjData(m)
-    T = qpos.shape[0]
-    out = np.empty((T, m.nsensordata))
-    # Views into MjData stay valid for d's lifetime; fetching them once saves per-frame overhead.
-    d_qpos, d_qvel, d_qacc, d_sens = d.qpos, d.qvel, d.qacc, d.sensordata
-    kin, compos, senspos = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_sensorPos
-    comvel, sensvel, sensacc = mujoco.mj_comVel, mujoco.mj_sensorVel, mujoco.mj_sensorAcc
-    for t in range(T):
-        d_qpos[:] = qpos[t]
-        d_qvel[:] = qvel[t]
-        d_qacc[:] = qacc[t]
-        kin(m, d)
-        compos(m, d)
-        senspos(m, d)
-        comvel(m, d)
-        sensvel(m, d)
-        d.flg_rnepost = 0  # else mj_sensorAcc reuses the previous frame's cacc
-        sensacc(m, d)
-        out[t] = d_sens
-        if progress is not None and (t + 1) % 1000 == 0:
-            progress(1000)
-    if progress is not None and T % 1000:
-        progress(T % 1000)
-    return out
+    reader = _SensorReader(humanoid, qpos.shape[0])
+    reader.read(0, qpos, qvel, qacc, progress)
+    return reader.finish()
+
+
+#: Frames per block in :func:`play`: keeps the qpos / qvel / qacc scratch small and cache-warm.
+_BLOCK = 2048
 
 
 def play(humanoid: Humanoid, clip: MotionClip, *, smooth_s: float = 0.0,
@@ -184,20 +243,20 @@ def play(humanoid: Humanoid, clip: MotionClip, *, smooth_s: float = 0.0,
 
     smooth_s: Gaussian smoothing sigma of the motion, s (0: none; see module docstring).
     progress: optional ``update(n)`` callable for a progress bar over frames.
+    Works in blocks of frames with two frames of overlap on each side, so the central
+    differences at block edges equal those of the whole clip.
     """
     dt = 1.0 / clip.fps
     joint_q, trans = smooth_clip_arrays(clip.joint_q, clip.trans, clip.fps, smooth_s)
-    qpos = humanoid.qpos_from_clip(joint_q, trans)
-    qvel, qacc = central_qvel_qacc(differentiate_qpos(humanoid, qpos, dt), dt)
-    sd = run_sensors(humanoid, qpos, qvel, qacc, progress=progress)
-    s = _sensor_slices(humanoid)
-    return Kinematics(
-        t=clip.t,
-        rate_hz=float(clip.fps),
-        p_W=sd[:, s["p_W"]],
-        R_WS=quat_to_matrix(sd[:, s["q_WS"]]),
-        gyr_S=sd[:, s["gyr_S"]],
-        acc_S=sd[:, s["acc_S"]],
-        joint_R_W=quat_to_matrix(sd[:, s["joint_q_W"]]),
-        joint_p_W=sd[:, s["joint_p_W"]],
-    )
+    T = clip.num_frames
+    reader = _SensorReader(humanoid, T)
+    for b0 in range(0, T, _BLOCK):
+        b1 = min(b0 + _BLOCK, T)
+        lo, hi = max(b0 - 2, 0), min(b1 + 2, T)  # 2 frames of overlap: even a 1-frame
+        # last block sees its neighbours, so every frame gets the whole-clip differences
+        qpos = humanoid.qpos_from_clip(joint_q[lo:hi], trans[lo:hi])
+        qvel, qacc = central_qvel_qacc(differentiate_qpos(humanoid, qpos, dt), dt)
+        k = b0 - lo
+        reader.read(b0, qpos[k:k + b1 - b0], qvel[k:k + b1 - b0], qacc[k:k + b1 - b0],
+                    progress)
+    return Kinematics(t=clip.t, rate_hz=float(clip.fps), **reader.finish())
