@@ -139,6 +139,8 @@ def simulate(
     """
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if not (smooth_s >= 0 and math.isfinite(smooth_s)):
+        raise ValueError(f"smooth_s must be >= 0 (seconds), got {smooth_s}")
     seed = int(seed)
     s_place, s_sensor = np.random.SeedSequence(seed).spawn(2)
     clip = _resolve_clip(clip, seed)
