@@ -9,7 +9,7 @@ from magshield.interface.cli import main
 
 def test_demo_end_to_end_short(tmp_path, capsys):
     out = tmp_path / "demo"
-    rc = main(["demo", "--duration", "3", "--out", str(out),
+    rc = main(["demo", "--duration", "5", "--out", str(out),
                "--methods", "eskf,detector,madgwick,no_such_method"])
     assert rc == 0
     text = capsys.readouterr().out
@@ -31,6 +31,6 @@ def test_demo_end_to_end_short(tmp_path, capsys):
     eskf = next(r for r in rows if r["method"] == "eskf")
     assert eskf["status"] == "ok" and np.isfinite(eskf["heading_rmse_deg"])
     # a second run comes from the cache
-    rc = main(["demo", "--duration", "3", "--out", str(out), "--methods", "eskf", "--no-rrd"])
+    rc = main(["demo", "--duration", "5", "--out", str(out), "--methods", "eskf", "--no-rrd"])
     assert rc == 0
     assert "simulated 0, method runs 0" in capsys.readouterr().out

@@ -76,7 +76,8 @@ def _tiny_suite(methods, seeds=(0,)):
 
     return parse_suite({
         "name": "tiny", "methods": list(methods),
-        "defaults": {"duration_s": 2.0, "sensor": "ideal"},
+        "defaults": {"duration_s": 2.5, "sensor": "ideal",
+                     "clip_params": {"still_s": 0.5, "ramp_s": 0.5}},
         "grid": {"scenes": ["clean"], "clips": [DEFAULT_CLIP], "seeds": list(seeds)},
         "scenario": [{"name": "dropped", "scene": "office", "clip": DEFAULT_CLIP,
                       "transforms": [{"kind": "drop", "fraction": 0.1}]}],
@@ -107,7 +108,7 @@ def test_cached_rerun_recomputes_nothing(tmp_path):
     assert more.stats["simulated"] == 0 and more.stats["methods_run"] == 2
     # the dropped-frames scenario really lost frames
     dropped = next(sc for sc in suite.scenarios if sc.name == "dropped")
-    assert first.recording(dropped).num_frames < 0.95 * 201
+    assert first.recording(dropped).num_frames < 0.95 * 251
 
 
 def test_suite_file_errors_name_the_key(tmp_path):
@@ -135,3 +136,13 @@ def test_shipped_suites_parse():
     stress = {sc.name for sc in load_suite("stress").scenarios}
     assert {"magnet_pass", "long_60s", "startup", "magnetised_larm", "norm_preserving",
             "dropped_5pct", "repeated_5pct"} <= stress
+
+
+def test_parallel_workers_give_the_same_rows(tmp_path):
+    from magshield.eval.suite import run_suite
+
+    suite = _tiny_suite(["vqf"])
+    par = run_suite(suite, tmp_path / "par", workers=2)
+    ser = run_suite(suite, tmp_path / "ser", workers=1)
+    assert par.stats["simulated"] == 2 and not par.errors
+    assert [r["heading_rmse_deg"] for r in par.rows] == [r["heading_rmse_deg"] for r in ser.rows]

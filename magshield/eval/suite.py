@@ -393,9 +393,9 @@ def run_one_method(rec: Recording, method: str, params: dict[str, Any] | None = 
     return run_method(rec.raw(), method, params=params or None)
 
 
-def _status_of(exc: BaseException) -> str:
+def _status_of(exc: BaseException, prefix: str = "skipped") -> str:
     msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return f"skipped: {type(exc).__name__}: {msg}"[:300]
+    return f"{prefix}: {type(exc).__name__}: {msg}"[:300]
 
 
 def process_scenario(sc: Scenario, methods: list[str], method_params: dict[str, dict],
@@ -558,7 +558,7 @@ def run_suite(suite: Suite | str | os.PathLike, out_dir: str | os.PathLike | Non
 
     def collect(sc: Scenario, res: dict[str, Any] | BaseException) -> None:
         if isinstance(res, BaseException):
-            errors[sc.id] = _status_of(res).replace("skipped", "failed", 1)
+            errors[sc.id] = _status_of(res, "failed")
             stats["failed"] += 1
         else:
             for k in ("simulated", "methods_run", "evaluated"):

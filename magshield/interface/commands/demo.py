@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if result.errors:
         for msg in result.errors.values():
-            print(f"magshield demo: the simulation failed: {msg}", file=sys.stderr)
+            print(f"magshield demo: the simulation {msg}", file=sys.stderr)
         return 1
     command = "magshield demo " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     write_outputs(result, out, command=command.strip())
