@@ -1,0 +1,187 @@
+"""The built-in procedural clips: human range, feet on the floor, smooth, seeded, parameterised."""
+
+import numpy as np
+import pytest
+
+from magshield.constants import IMU_JOINTS, SMPL_JOINT_NAMES
+from magshield.rotations import quat_to_rotvec, yaw_of
+from magshield.sim.clip import ClipError
+from magshield.sim.clips import (
+    DEFAULT_CLIP,
+    JOINT_LIMITS_DEG,
+    clip_params,
+    list_clips,
+    make_clip,
+    random_clip,
+)
+from magshield.sim.clips._motion import sole_points_W
+from magshield.skeleton import default_skeleton
+
+REQUIRED = {"walk_straight", "walk_turns", "jog", "turn_in_place", "arm_gestures", "squat", "jump",
+            "idle"}
+SK = default_skeleton()
+
+
+@pytest.fixture(scope="module")
+def clips():
+    return {i.name: make_clip(i.name) for i in list_clips()}
+
+
+def _soles(clip):
+    R_W, p_W = SK.forward_kinematics(clip.joint_R, clip.trans)
+    return sole_points_W(SK, R_W, p_W), p_W
+
+
+def test_library_has_the_required_clips_of_20_s(clips):
+    names = [i.name for i in list_clips()]
+    assert REQUIRED <= set(names) and len(names) >= 8
+    assert DEFAULT_CLIP == "walk_turns"
+    for name, c in clips.items():
+        assert c.duration_s >= 20.0 - 1e-9, name
+        assert c.fps == 100.0 and c.joint_q.shape == (c.num_frames, 24, 4)
+
+
+def test_joint_angles_stay_in_human_range(clips):
+    for name, c in clips.items():
+        ang = np.degrees(np.linalg.norm(quat_to_rotvec(c.joint_q), axis=-1)).max(0)
+        for j in range(1, 24):
+            jn = SMPL_JOINT_NAMES[j]
+            assert ang[j] <= JOINT_LIMITS_DEG[jn] + 1e-6, f"{name}: {jn} reaches {ang[j]:.1f} deg"
+        # knees only flex (rotation about the segment's +x, both sides), 0..150 deg
+        for j in (4, 5):
+            rv = np.degrees(quat_to_rotvec(c.joint_q[:, j]))
+            assert rv[:, 0].min() > -2.0 and rv[:, 0].max() <= 150.0, name
+            assert np.abs(rv[:, 1:]).max() < 1.0, f"{name}: knee rotates off its hinge axis"
+    assert np.degrees(quat_to_rotvec(clips["squat"].joint_q[:, 4, :]))[:, 0].max() > 90
+
+
+def test_feet_touch_and_never_pierce_the_floor(clips):
+    for name, c in clips.items():
+        soles, _ = _soles(c)
+        z_low = soles[..., 2].reshape(c.num_frames, -1).min(-1)
+        assert z_low.min() > -0.01, f"{name}: a foot goes {-z_low.min() * 100:.1f} cm below z = 0"
+        assert np.median(z_low) < 0.01, f"{name}: feet hover {np.median(z_low) * 100:.1f} cm"
+    # flight: the jump clip leaves the floor by several cm
+    z_jump = _soles(clips["jump"])[0][..., 2].reshape(clips["jump"].num_frames, -1).min(-1)
+    assert z_jump.max() > 0.05
+
+
+def _max_slip(clip, t0, t1):
+    """Largest horizontal travel of a sole point while it stays within 5 mm of the floor."""
+    soles, _ = _soles(clip)
+    z = soles[..., 2].reshape(clip.num_frames, -1)
+    xy = soles[..., :2].reshape(clip.num_frames, -1, 2)
+    keep = (clip.t >= t0) & (clip.t <= t1)
+    worst = 0.0
+    for k in range(z.shape[1]):
+        low = (z[:, k] < 0.005) & keep
+        edges = np.flatnonzero(np.diff(np.r_[0, low.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            worst = max(worst, float(np.ptp(xy[a:b, k], axis=0).max()))
+    return worst
+
+
+def test_stance_foot_does_not_slide(clips):
+    # steady walking (ramps excluded: gait initiation shuffles a few cm, like people do)
+    c = clips["walk_straight"]
+    assert _max_slip(c, 3.0, c.duration_s - 3.0) < 0.03
+    c = clips["walk_turns"]  # turning pivots on the stance foot
+    assert _max_slip(c, 3.0, c.duration_s - 3.0) < 0.06
+    c = clips["squat"]
+    assert _max_slip(c, 0.0, c.duration_s) < 0.01
+
+
+def test_walking_speed_and_heading_convention():
+    c = make_clip("walk_straight", speed_mps=1.4, heading_deg=90.0, duration_s=16.0)
+    R_W, p_W = SK.forward_kinematics(c.joint_R, c.trans)
+    i0, i1 = np.searchsorted(c.t, [4.0, 12.0])
+    d = p_W[i1, 0, :2] - p_W[i0, 0, :2]
+    speed = np.linalg.norm(d) / (c.t[i1] - c.t[i0])
+    assert abs(speed - 1.4) < 0.14, speed
+    # heading psi faces (sin psi, -cos psi): 90 deg walks along +x, root yaw reads 90 deg
+    assert d[0] / np.linalg.norm(d) > 0.99
+    np.testing.assert_allclose(np.degrees(np.median(yaw_of(c.joint_R[:, 0]))), 90.0, atol=6.0)
+    # the head is above the pelvis, the pelvis at hip height
+    assert np.all(p_W[:, 15, 2] > p_W[:, 0, 2] + 0.4) and 0.8 < np.median(p_W[:, 0, 2]) < 1.05
+
+
+def test_walk_turns_covers_headings_both_ways(clips):
+    c = clips["walk_turns"]
+    psi = np.unwrap(yaw_of(c.joint_R[:, 0]))
+    rate = np.gradient(psi, 1 / c.fps)
+    assert np.degrees(np.ptp(psi)) > 300
+    assert np.degrees(rate.max()) > 40 and np.degrees(rate.min()) < -40
+    spin = np.unwrap(yaw_of(make_clip("turn_in_place").joint_R[:, 0]))
+    assert np.degrees(np.ptp(spin)) >= 355
+
+
+def test_smooth_enough_to_differentiate_twice():
+    # C2 in practice: IMU-joint accelerations and jerks converge as the frame rate rises
+    for name in ("walk_turns", "jump", "boxing"):
+        acc, jerk = [], []
+        for fps in (100.0, 400.0):
+            c = make_clip(name, duration_s=10.0, fps=fps)
+            _, p = SK.forward_kinematics(c.joint_R, c.trans)
+            pj = p[:, list(IMU_JOINTS)]
+            acc.append(np.abs(np.diff(pj, 2, axis=0)).max() * fps**2)
+            jerk.append(np.abs(np.diff(pj, 3, axis=0)).max() * fps**3)
+        assert acc[1] < 1.1 * acc[0] + 1.0, (name, acc)
+        assert jerk[1] < 1.5 * jerk[0] + 10.0, (name, jerk)
+
+
+def test_starts_still_from_rest(clips):
+    for name, c in clips.items():
+        n = int(0.9 * c.fps)  # still_s = 1 s by default
+        assert np.abs(c.joint_q[:n] - c.joint_q[0]).max() < 1e-9, name
+        assert np.abs(c.trans[:n] - c.trans[0]).max() < 1e-4, name  # smoothing tails: < 0.1 mm
+
+
+def test_seeded_and_parameterised():
+    a = make_clip("walk_turns", seed=4, duration_s=12.0)
+    b = make_clip("walk_turns", seed=4, duration_s=12.0)
+    c = make_clip("walk_turns", seed=5, duration_s=12.0)
+    assert a.joint_q.tobytes() == b.joint_q.tobytes() and a.trans.tobytes() == b.trans.tobytes()
+    assert np.abs(a.joint_q - c.joint_q).max() > 1e-3
+    assert make_clip("idle", duration_s=30.0).duration_s == pytest.approx(30.0)
+    assert make_clip("jog", fps=60.0, duration_s=10.0).num_frames == 601
+    p = clip_params("jog", speed_mps=3.0, pattern=[1, -1])  # lists (TOML / JSON) become tuples
+    assert p.speed_mps == 3.0 and p.pattern == (1, -1)
+
+
+def test_bad_requests_name_the_problem():
+    with pytest.raises(ClipError, match="walk_turns"):
+        make_clip("moonwalk")
+    with pytest.raises(ClipError, match="warp_speed"):
+        make_clip("jog", warp_speed=9)
+    with pytest.raises(ClipError, match="duration_s"):
+        make_clip("jog", duration_s=2.0)
+
+
+def test_random_clip_varies_type_heading_and_is_deterministic():
+    names, headings = set(), []
+    for s in range(8):
+        c = random_clip(np.random.default_rng(s), duration_s=8.0)
+        assert c.duration_s == pytest.approx(8.0) and np.all(np.isfinite(c.joint_q))
+        names.add(c.name)
+        headings.append(c.meta["random_params"]["heading_deg"])
+    assert len(names) >= 3 and np.ptp(headings) > 90
+    a = random_clip(np.random.default_rng(11), 8.0)
+    b = random_clip(np.random.default_rng(11), 8.0)
+    assert a.name == b.name and a.joint_q.tobytes() == b.joint_q.tobytes()
+
+
+def test_clips_command_lists_and_writes(tmp_path, capsys):
+    from magshield.interface.cli import main
+    from magshield.sim.clips import read_amass
+
+    assert main(["clips"]) == 0
+    out = capsys.readouterr().out
+    assert all(n in out for n in REQUIRED) and "simulate --clip" in out
+    assert main(["clips", "--write-amass", str(tmp_path), "--duration-s", "6"]) == 0
+    files = sorted(tmp_path.glob("*.npz"))
+    assert len(files) == len(list_clips())
+    back = read_amass(tmp_path / "squat.npz")
+    ref = make_clip("squat", duration_s=6.0)
+    assert back.name == "squat" and back.fps == 100.0
+    np.testing.assert_allclose(np.abs(np.sum(back.joint_q * ref.joint_q, -1)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(back.trans, ref.trans, atol=1e-12)
