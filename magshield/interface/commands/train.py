@@ -25,9 +25,9 @@ from pathlib import Path
 
 #: Recipes: which synth preset, where its data goes, and the training settings.
 TRAIN_PRESETS: dict[str, dict] = {
-    "shipped": {"synth": "shipped", "data_dir": "data/synth_shipped",
+    "shipped": {"synth": "shipped", "data_dir": "out/synth_shipped",
                 "train": {"steps": 1500, "seq_len": 300, "seed": 2025, "max_minutes": 12.0}},
-    "naive": {"synth": "naive", "data_dir": "data/synth_naive",
+    "naive": {"synth": "naive", "data_dir": "out/synth_naive",
               "train": {"steps": 800, "seq_len": 300, "seed": 2026, "max_minutes": 6.0}},
 }
 
