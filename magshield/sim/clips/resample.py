@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from scipy.interpolate import CubicSpline
 
@@ -25,8 +27,9 @@ def resample_clip(clip: MotionClip, rate_hz: float, *, rotation: str = "slerp") 
         raise ClipError(f"rotation must be 'slerp' or 'spline', got {rotation!r}")
     meta = {**clip.meta, "resampled_from_fps": clip.meta.get("resampled_from_fps", clip.fps)}
     if abs(rate_hz - clip.fps) < 1e-9 * rate_hz:
-        return MotionClip(clip.name, clip.joint_q.copy(), clip.trans.copy(), clip.fps, clip.betas,
-                          clip.gender, clip.source, dict(clip.meta))
+        out = copy.copy(clip)  # bit-identical (no re-normalisation through __post_init__)
+        out.joint_q, out.trans, out.meta = clip.joint_q.copy(), clip.trans.copy(), dict(clip.meta)
+        return out
     t_old = clip.t
     n_new = int(np.floor(clip.duration_s * rate_hz + 1e-9)) + 1
     if n_new < 2:

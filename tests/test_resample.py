@@ -1,0 +1,70 @@
+"""Resampling to the sensor rate: slerp / rotation spline for joints, cubic spline for trans."""
+
+import numpy as np
+import pytest
+
+from magshield.rotations import exp_so3, matrix_to_quat, quat_to_matrix, rot_z
+from magshield.sim.clip import ClipError, MotionClip
+from magshield.sim.clips import make_clip, resample_clip
+from magshield.sim.clips._motion import R_UPRIGHT
+
+
+def _analytic(t):
+    """Knee flexion 0.3 + 0.5 sin(2 pi 1.3 t) rad about x; the root turns at 0.7 rad/s;
+    the elbow swings about a tilted axis; trans moves smoothly. Returns (R (T,24,3,3), trans)."""
+    T = t.size
+    R = np.broadcast_to(np.eye(3), (T, 24, 3, 3)).copy()
+    R[:, 0] = rot_z(0.7 * t) @ R_UPRIGHT
+    knee = 0.3 + 0.5 * np.sin(2 * np.pi * 1.3 * t)
+    R[:, 4] = exp_so3(knee[:, None] * np.array([1.0, 0, 0]))
+    axis = np.array([0.3, -0.8, 0.5]) / np.linalg.norm([0.3, -0.8, 0.5])
+    R[:, 18] = exp_so3((1.0 + 0.8 * np.cos(2 * np.pi * 0.9 * t))[:, None] * axis)
+    trans = np.stack([1.2 * t, 0.3 * np.sin(2 * np.pi * 0.5 * t), 0.02 * np.cos(4 * t)], -1)
+    return R, trans
+
+
+def _angle_between(Ra, Rb):
+    c = (np.trace(np.swapaxes(Ra, -1, -2) @ Rb, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+@pytest.mark.parametrize("rotation,tol_deg", [("slerp", 0.05), ("spline", 0.005)])
+def test_120fps_clip_resampled_to_100hz_keeps_its_joint_angles(rotation, tol_deg):
+    t120 = np.arange(0, 601) / 120.0  # 5 s
+    R, trans = _analytic(t120)
+    clip = MotionClip("analytic", matrix_to_quat(R), trans, 120.0)
+    out = resample_clip(clip, 100.0, rotation=rotation)
+    assert out.fps == 100.0 and out.num_frames == 501
+    np.testing.assert_allclose(out.t, np.arange(501) / 100.0)
+    R_true, trans_true = _analytic(out.t)
+    err = _angle_between(quat_to_matrix(out.joint_q), R_true)
+    assert err.max() < tol_deg, err.max()
+    np.testing.assert_allclose(out.trans, trans_true, atol=2e-5)
+    # knee flexion angle itself (about x), against the analytic curve
+    knee = 2 * np.arctan2(out.joint_q[:, 4, 1], out.joint_q[:, 4, 0])
+    np.testing.assert_allclose(np.degrees(knee),
+                               np.degrees(0.3 + 0.5 * np.sin(2 * np.pi * 1.3 * out.t)),
+                               atol=tol_deg)
+    # shared instants (every 0.05 s) reproduce the original frames
+    if rotation == "slerp":
+        np.testing.assert_allclose(np.abs(np.sum(out.joint_q[::5] * clip.joint_q[::6], -1)), 1.0,
+                                   atol=1e-12)
+
+
+def test_same_rate_is_a_copy_and_bad_rates_fail():
+    c = make_clip("idle", duration_s=5.0)
+    same = resample_clip(c, 100.0)
+    assert same is not c and same.joint_q.tobytes() == c.joint_q.tobytes()
+    with pytest.raises(ClipError, match="rate_hz"):
+        resample_clip(c, 0.0)
+    with pytest.raises(ClipError, match="rotation"):
+        resample_clip(c, 60.0, rotation="euler")
+
+
+def test_downsample_then_upsample_builtin_clip():
+    c = make_clip("walk_turns", duration_s=8.0)
+    back = resample_clip(resample_clip(c, 60.0), 100.0, rotation="spline")
+    assert back.num_frames == c.num_frames and back.meta["resampled_from_fps"] == 100.0
+    err = _angle_between(quat_to_matrix(back.joint_q), quat_to_matrix(c.joint_q))
+    assert np.percentile(err, 99) < 1.0  # degrees, through a 60 Hz bottleneck
+    assert np.abs(back.trans - c.trans).max() < 5e-3
