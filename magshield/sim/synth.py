@@ -349,5 +349,5 @@ SYNTH_PRESETS: dict[str, dict[str, Any]] = {
     "shipped": {"num_shards": 24, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2025},
     "naive": {"num_shards": 12, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2026,
               "variant": "naive"},
-    "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 3.0, "seed": 0},
+    "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 7.0, "seed": 0},
 }

@@ -1,0 +1,60 @@
+"""The full method "magshield" through the pipeline registry on a short simulated recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from magshield.constants import LEAF_INDICES, ROOT_INDEX
+from magshield.method.corrector.model import CorrectorConfig, YawCorrectorNet, save_checkpoint
+from magshield.method.pipeline import METHODS, run_method
+from magshield.readings import Readings
+from magshield.sim.clips import make_clip
+from magshield.sim.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return simulate(make_clip("walk_turns", duration_s=5.0), scene="office", sensor="consumer",
+                    seed=3)
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    torch.manual_seed(0)
+    net = YawCorrectorNet(CorrectorConfig(hidden=32))
+    return save_checkpoint(tmp_path_factory.mktemp("w") / "c.pt", net)
+
+
+def test_magshield_method_is_detector_plus_weighted_correction(rec, weights, tmp_path):
+    rd_det = run_method(rec, "detector")
+    rd = run_method(rec, "magshield", params={"corrector": {"weights": str(weights)}})
+    assert "magshield" in METHODS and rd.method == "magshield"
+    T = rec.num_frames
+    w, corr = rd.extras["weight"], rd.extras["yaw_correction"]
+    assert w.shape == (T,) and corr.shape == (T, 5)
+    assert np.all((w >= 0) & (w <= 1))
+    # The weight follows the detector's flags of the same run.
+    flagged = ~rd_det.mag_used.all(axis=1)
+    np.testing.assert_array_equal(rd.mag_used, rd_det.mag_used)
+    if flagged.any():
+        assert w[np.argmax(flagged)] == pytest.approx(0.05)
+    # Root untouched; leaves rotated about the vertical by -yaw_correction exactly.
+    np.testing.assert_allclose(rd.R_GS[:, ROOT_INDEX], rd_det.R_GS[:, ROOT_INDEX])
+    leaves = list(LEAF_INDICES)
+    R_rel = rd.R_GS[:, leaves] @ np.swapaxes(rd_det.R_GS[:, leaves], -1, -2)
+    ang = np.arctan2(R_rel[..., 1, 0], R_rel[..., 0, 0])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ang + corr))), 0, atol=1e-9)
+    np.testing.assert_allclose(R_rel[..., 2, 2], 1.0, atol=1e-9)
+    # Bone orientations move with the sensors.
+    np.testing.assert_allclose(rd.extras["R_GB"], rd.R_GS @ rec.extras["calib_R_SB"], atol=1e-9)
+    # The readings file round-trips.
+    back = Readings.load(rd.save(tmp_path / "r.npz"))
+    np.testing.assert_array_equal(back.extras["weight"], w)
+
+
+def test_unknown_corrector_parameter_is_named(rec, weights):
+    with pytest.raises(ValueError, match="stepsize"):
+        run_method(rec, "magshield", params={"corrector": {"weights": str(weights),
+                                                           "stepsize": 1}})
