@@ -120,26 +120,6 @@ def central_qvel_qacc(v_half: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     return qvel, qacc
 
 
-def _permute_axis1_inplace(a: np.ndarray, perm: np.ndarray) -> None:
-    """``a[:, k] = a_old[:, perm[k]]`` in place (perm a permutation of a.shape[1]), one slab of
-    scratch: reordering without a second copy of a large array."""
-    done = np.zeros(len(perm), bool)
-    for i in range(len(perm)):
-        if done[i] or perm[i] == i:
-            done[i] = True
-            continue
-        tmp = a[:, i].copy()
-        j = i
-        while True:
-            done[j] = True
-            src = int(perm[j])
-            if src == i:
-                a[:, j] = tmp
-                break
-            a[:, j] = a[:, src]
-            j = src
-
-
 class _SensorReader:
     """MuJoCo's sensor pipeline frame by frame into preallocated (T, ...) outputs."""
 
@@ -161,6 +141,11 @@ class _SensorReader:
         self.body_R = np.empty((T, m.nbody, 3, 3))
         self._g_view = self.d.sensordata[g0:g0 + 3 * n]
         self._a_view = self.d.sensordata[a0:a0 + 3 * n]
+        # MuJoCo numbers sites and bodies depth first; IMU / SMPL order first, the rest after
+        self._site_perm = np.concatenate(
+            [humanoid.site_ids, np.setdiff1d(np.arange(m.nsite), humanoid.site_ids)])
+        self._body_perm = np.concatenate(
+            [humanoid.body_ids, np.setdiff1d(np.arange(m.nbody), humanoid.body_ids)])
 
     def read(self, t0: int, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,
              progress=None) -> None:
@@ -195,22 +180,16 @@ class _SensorReader:
             out_sR[t] = d_sR
             out_bp[t] = d_bp
             out_bR[t] = d_bR
+        # Reorder this block in place while it is in cache (the gather copies first).
+        for blk, perm in ((out_sp, self._site_perm), (out_sR, self._site_perm),
+                          (out_bp, self._body_perm), (out_bR, self._body_perm)):
+            blk[:] = blk[:, perm]
         if progress is not None:
             progress(n)
 
     def finish(self) -> dict[str, np.ndarray]:
-        """Reorder sites to IMU order and bodies to SMPL order (MuJoCo numbers bodies depth
-        first); joint arrays are views of the reordered (T, 25, ...) buffers."""
-        m, h = self.m, self.h
+        """Outputs in IMU / SMPL order; joint arrays are views of the (T, 25, ...) buffers."""
         nj = len(SMPL_JOINT_NAMES)
-        site_perm = np.concatenate(
-            [h.site_ids, np.setdiff1d(np.arange(m.nsite), h.site_ids)]).astype(int)
-        body_perm = np.concatenate(
-            [h.body_ids, np.setdiff1d(np.arange(m.nbody), h.body_ids)]).astype(int)
-        for a in (self.site_p, self.site_R):
-            _permute_axis1_inplace(a, site_perm)
-        for a in (self.body_p, self.body_R):
-            _permute_axis1_inplace(a, body_perm)
         n = len(IMU_NAMES)
         return {
             "gyr_S": self.gyr, "acc_S": self.acc,

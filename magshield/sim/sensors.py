@@ -212,9 +212,11 @@ class SensorModel:
 
 
 def _saturate_quantise(y: np.ndarray, rng_: float, lsb: float) -> tuple[np.ndarray, np.ndarray]:
-    sat = np.abs(y) > rng_
     if np.isfinite(rng_):
+        sat = np.abs(y) > rng_
         y = np.clip(y, -rng_, rng_)
+    else:
+        sat = np.zeros(y.shape, bool)
     if lsb > 0:
         y = np.round(y / lsb) * lsb
     return y, sat
