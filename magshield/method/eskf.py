@@ -17,11 +17,14 @@ One step (:func:`eskf_step`), for each IMU with a finite sample:
    previous sample); ``P <- F P F^T + Q`` with ``F_theta,bgyr = -R dt`` and Sola's discrete noise
    ``Q = diag(sigma_gyr^2 dt^2, sigma_acc_walk^2 dt, sigma_gyr_walk^2 dt)``;
 2. gravity observation ``R (a - b_acc) = (0, 0, g)`` when ``| |a| - g | < eps_acc``
-   (3-vector, noise ``sigma_acc``);
-3. magnetic observation when allowed (the detector's flag): the field in G, ``R m``, projected
-   onto the horizontal plane (orthogonal to gravity) must point along +x; it is used as a scalar
-   heading measurement ``atan2(n_y, n_x)`` with noise ``sigma_mag / |n_horizontal|`` (the vector
-   noise seen as an angle). Its gain is zeroed on roll and pitch (Joseph-form covariance update,
+   (3-vector, noise ``sigma_acc``), robustly down-weighted when its innovation is implausible
+   (``ESKFParams.acc_robust_chi2``);
+3. magnetic observation when allowed (the detector's flag): the field in G, ``n = R m``,
+   projected onto the horizontal plane (orthogonal to gravity) must point along +x; it is used
+   as a scalar heading measurement ``psi = atan2(n_y, n_x)`` with noise ``sigma_mag / |n_h|``
+   (the vector noise seen as an angle) and its full linearisation (a tilt error shifts the
+   projected heading by about tan(inclination) times itself, so that uncertainty enters the
+   innovation variance). Its gain is zeroed on roll and pitch (Joseph-form covariance update,
    valid for any gain), so it corrects yaw (and, through the correlations, the biases) only.
 
 Bad input: a non-finite sensor sample is skipped and the frame flagged ``valid`` False; the
@@ -69,6 +72,12 @@ class ESKFParams:
     gravity: gravity magnitude, m/s^2.
     init_tilt_std: initial roll/pitch std, rad; init_yaw_std: initial yaw std, rad.
     init_acc_bias_std: m/s^2; init_gyr_bias_std: rad/s.
+    acc_robust_chi2: robust weighting of the gravity observation (not in the paper; 0 = off):
+        an innovation with Mahalanobis distance d^2 > acc_robust_chi2 gets its gain scaled by
+        acc_robust_chi2 / d^2. Body segments often pass the ``| |a| - g |`` gate with tens of
+        degrees of linear-acceleration direction error; with the paper's confident 0.05 m/s^2
+        noise those samples otherwise corrupt tilt and gyro bias (simulated jogging: heading
+        RMSE 35 deg without, 5 deg with it).
     """
 
     acc_noise: float = 5e-2
@@ -82,6 +91,7 @@ class ESKFParams:
     init_yaw_std: float = 0.2
     init_acc_bias_std: float = 0.05
     init_gyr_bias_std: float = 0.01
+    acc_robust_chi2: float = 3.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -320,10 +330,16 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     np.matmul(H, P[:, 0:6, :], out=HP)  # H P = (P H^T)^T, (N, 3, 9)
     S = HP[:, :, 0:6] @ H.transpose(0, 2, 1)
     S.reshape(n, 9)[:, ::4] += params.acc_noise**2
-    Kt = Wt[:, 0:3, :]
-    np.matmul(_inv3(S) * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
     r = -v
     r[:, 2] += params.gravity
+    Sinv = _inv3(S)
+    if params.acc_robust_chi2 > 0:
+        # Robust (Huber-like) weighting: an innovation far outside its covariance (linear
+        # acceleration that happens to keep |a| near g) has its noise inflated by d2 / chi2.
+        d2 = np.einsum("ni,nij,nj->n", r, Sinv, r)
+        gate_a = gate_a * np.minimum(1.0, params.acc_robust_chi2 / np.maximum(d2, 1e-300))
+    Kt = Wt[:, 0:3, :]
+    np.matmul(Sinv * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
     dx = np.einsum("nki,nk->ni", Kt, r)
     R = _exp(dx[:, 0:3]) @ R
     st.b_acc += dx[:, 3:6]
@@ -337,11 +353,21 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
         nh2 = n_G[:, 0] ** 2 + n_G[:, 1] ** 2
         use_m = use_m & (nh2 > 1e-6)
         psi = np.arctan2(n_G[:, 1], n_G[:, 0])  # 0 when yaw is right
-        c = P[:, 2, :] - np.einsum("nk,nki->ni", Kt[:, :, 2], HP)
-        s = c[:, 2] + params.mag_noise**2 / np.maximum(nh2, 1e-6)
+        # Linearised heading of the projected field: psi(Exp(dtheta) n) ~ psi - h . dtheta with
+        # h = (-n_x n_z, -n_y n_z, n_h^2) / n_h^2: a tilt error leaks into the projected heading
+        # (by tan(inclination)), so the innovation variance must carry it.
+        nh2s = np.maximum(nh2, 1e-6)
+        h = np.empty((n, 3))
+        h[:, 0] = -n_G[:, 0] * n_G[:, 2] / nh2s
+        h[:, 1] = -n_G[:, 1] * n_G[:, 2] / nh2s
+        h[:, 2] = 1.0
+        Ph = np.einsum("nij,nj->ni", P[:, :, 0:3], h)
+        HPh = np.einsum("nkj,nj->nk", HP[:, :, 0:3], h)
+        c = Ph - np.einsum("nki,nk->ni", Kt, HPh)  # (P - K H P) h
+        s = np.einsum("ni,ni->n", c[:, 0:3], h) + params.mag_noise**2 / nh2s
         Km = Wt[:, 3, :]
         np.multiply(c, _YAW_ONLY * (use_m / s)[:, None], out=Km)
-        dxm = Km * (-psi)[:, None]
+        dxm = Km * (-psi)[:, None]  # innovation 0 - psi
         # Exact rotation about G's z by the yaw correction: roll and pitch are untouched.
         cz, sz = np.cos(dxm[:, 2:3]), np.sin(dxm[:, 2:3])
         R0, R1 = R[:, 0, :], R[:, 1, :]

@@ -1,0 +1,94 @@
+"""Run a method on a Recording and write its readings (.npz).
+
+Methods: eskf (ESKF with the per-IMU norm detector, k = 1: the paper's baseline), detector
+(ESKF with the pose-aware detector, k = 3), magshield (detector + neural yaw corrector, when
+installed), vqf and madgwick (peers). Only the raw keys are read, so real recordings work too.
+
+examples:
+  magshield run rec.npz --method detector --out readings.npz
+  magshield run rec.npz --method eskf --params '{"eskf": {"mag_noise": 0.01}}' --out eskf.npz
+  magshield run rec.npz --method detector --params params.toml --out det.npz
+  magshield run rec.npz --method detector --pose-source truth --out oracle.npz
+
+--pose-source truth feeds the detector the recording's true IMU positions (true_p_W): an
+oracle for ablations, never a result of the method. --params takes JSON text or a .json/.toml
+file with optional tables [eskf] and [detector] (flat keys go where they belong).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", help="Recording .npz (from 'magshield simulate' or real data)")
+    parser.add_argument("--method", default="detector",
+                        help="eskf | detector | magshield | vqf | madgwick (default: detector)")
+    parser.add_argument("--out", required=True, help="readings .npz to write")
+    parser.add_argument("--params", default=None,
+                        help="JSON text, or a .json / .toml file, with the method's parameters")
+    parser.add_argument("--pose-source", choices=("imu", "truth"), default="imu",
+                        help="where the pose-aware detector gets positions (truth = oracle)")
+
+
+def load_params(text: str | None) -> dict | None:
+    """--params: JSON text or a path to .json/.toml; errors name the file or the text."""
+    if text is None:
+        return None
+    path = Path(text)
+    if path.suffix.lower() in (".toml", ".json") or path.exists():
+        if not path.exists():
+            raise ValueError(f"--params: no such file {path}")
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            try:
+                return tomllib.loads(path.read_text())
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"--params: {path} is not valid TOML: {e}") from None
+        text = path.read_text()
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--params: not valid JSON ({e}): {text[:80]!r}") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"--params must be a JSON object, got {type(d).__name__}")
+    return d
+
+
+def run(args: argparse.Namespace) -> int:
+    from magshield.constants import IMU_NAMES
+    from magshield.method.pipeline import run_method
+    from magshield.recording import Recording, RecordingError
+
+    try:
+        rec = Recording.load(args.recording)
+        params = load_params(args.params)
+        pose_source = None
+        if args.pose_source == "truth":
+            if "true_p_W" not in rec.truth:
+                raise RecordingError(f"{args.recording}: --pose-source truth needs key 'true_p_W' "
+                                     "(a simulated recording)")
+            print("note: --pose-source truth uses the TRUE IMU positions: an oracle, not the "
+                  "method", file=sys.stderr)
+            pose_source = ("truth", rec.truth["true_p_W"])
+        readings = run_method(rec, args.method, params=params, pose_source=pose_source)
+        out = readings.save(args.out)
+    except (RecordingError, ValueError, OSError) as e:
+        print(f"magshield run: error: {e}", file=sys.stderr)
+        return 2
+    T = readings.num_frames
+    used = np.asarray(readings.mag_used).mean(axis=0)
+    valid = readings.extras.get("valid")
+    print(f"{args.method} on {args.recording}: {T} frames, "
+          f"{rec.rate_hz:.1f} Hz -> {out}")
+    print("magnetometer used (fraction of frames): "
+          + ", ".join(f"{n} {u:.2f}" for n, u in zip(IMU_NAMES, used, strict=True)))
+    if valid is not None and not np.all(valid):
+        print(f"skipped samples (non-finite): {int(np.size(valid) - np.sum(valid))}")
+    return 0

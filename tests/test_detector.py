@@ -1,0 +1,109 @@
+"""Detectors (norm k = 1, pose-aware k = 3: paper eq. 1 and figure 3) and the pose sources."""
+
+import numpy as np
+import pytest
+
+from magshield import rotations as rot
+from magshield.constants import IMU_JOINTS, IMU_NAMES
+from magshield.method.detector import DetectorParams, detect, nearest_neighbours, norm_ok
+from magshield.method.pose_source import (
+    ImuPoseSource,
+    TruthPoseSource,
+    resolve_pose_source,
+    skeleton_from_meta,
+)
+from magshield.skeleton import default_skeleton
+
+
+def test_norm_test_and_nan():
+    m = np.array([[1.0, 0, 0], [0, 1.14, 0], [0, 0, 0.84], [np.nan, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(norm_ok(m, 0.15), [True, True, False, False, False])
+    assert DetectorParams().k == 3 and DetectorParams().eps_m == 0.15
+    with pytest.raises(ValueError, match="k"):
+        DetectorParams(k=0)
+    with pytest.raises(ValueError, match="kk"):
+        DetectorParams.from_dict({"kk": 2})
+
+
+def test_neighbours_include_itself_first():
+    p = np.array([[0, 0, 0], [0.1, 0, 0], [1, 0, 0], [1.05, 0, 0], [5, 0, 0], [0.3, 0, 0.0]])
+    nb = nearest_neighbours(p, 3)
+    np.testing.assert_array_equal(nb[:, 0], np.arange(6))
+    np.testing.assert_array_equal(nb[0], [0, 1, 5])
+    np.testing.assert_array_equal(nb[4], [4, 3, 2])
+    with pytest.raises(ValueError, match="k = 7"):
+        nearest_neighbours(p, 7)
+
+
+def test_figure3_neighbour_disturbed_flags_the_quiet_imu():
+    # Body pose: the left forearm (larm) hangs close to the left lower leg (lleg)? Use a real
+    # skeleton pose: T-pose positions from the imu pose source.
+    src = ImuPoseSource()
+    R_T = np.broadcast_to(rot.exp_so3(np.array([np.pi / 2, 0, 0])), (6, 3, 3))  # C (y up) -> z up
+    p = src.positions_from_bones(R_T)
+    nb = nearest_neighbours(p, 3)
+    larm = IMU_NAMES.index("larm")
+    neighbour = int(nb[larm, 1])  # its nearest other IMU
+    m = np.tile([0.5, 0.0, -0.866], (6, 1))  # all undisturbed, norm 1
+    m[neighbour] *= 1.6  # the neighbour sits in a strong disturbance
+    # Wrong direction but norm ~1 (the paper's figure 3, IMU "2").
+    m[larm] = rot.normalize(np.array([0.1, 0.9, 0.2])) * 1.03
+    k1 = detect(m, None, DetectorParams(k=1))
+    k3 = detect(m, p, DetectorParams(k=3))
+    assert k1[larm] and not k1[neighbour]
+    assert not k3[larm] and not k3[neighbour]  # the quiet-looking IMU is flagged by its neighbour
+    far = [i for i in range(6) if neighbour not in nb[i]]
+    assert far and all(k3[i] for i in far)  # IMUs away from the disturbance still use it
+    with pytest.raises(ValueError, match="positions"):
+        detect(m, None, DetectorParams(k=3))
+
+
+def test_detect_vectorised_over_time_and_batch():
+    rng = np.random.default_rng(0)
+    m = rot.normalize(rng.normal(size=(2, 7, 6, 3))) * rng.uniform(0.7, 1.3, (2, 7, 6, 1))
+    p = rng.normal(size=(2, 7, 6, 3))
+    f = detect(m, p, DetectorParams(k=3))
+    assert f.shape == (2, 7, 6)
+    for b in range(2):
+        for k in range(7):
+            np.testing.assert_array_equal(f[b, k], detect(m[b, k], p[b, k]))
+
+
+def test_imu_pose_source_matches_skeleton_forward_kinematics():
+    sk = default_skeleton(1.8)
+    p_B = np.random.default_rng(1).normal(0, 0.05, (6, 3))
+    src = ImuPoseSource(sk, calib_p_B=p_B)
+    # All bones share one rotation (any): the rule's half-way bones equal it too, so the pose is
+    # the rigidly rotated rest pose: compare with Skeleton.forward_kinematics.
+    R = rot.exp_so3(np.array([0.3, -1.2, 0.5]))
+    local = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    local[0] = R
+    _, p_fk = sk.forward_kinematics(local, -sk.rest_joints[0])
+    np.testing.assert_allclose(src.joints_from_bones(np.broadcast_to(R, (6, 3, 3))), p_fk,
+                               atol=1e-12)
+    p_imu = src.positions_from_bones(np.broadcast_to(R, (6, 3, 3)))
+    np.testing.assert_allclose(p_imu, p_fk[list(IMU_JOINTS)] + p_B @ R.T, atol=1e-12)
+    # Bending the knee moves the lower-leg IMU, not the arm IMUs.
+    bones = np.broadcast_to(R, (6, 3, 3)).copy()
+    bones[IMU_NAMES.index("lleg")] = R @ rot.exp_so3(np.array([1.2, 0, 0]))
+    p2 = src.positions_from_bones(bones)
+    moved = np.linalg.norm(p2 - p_imu, axis=-1)
+    assert moved[IMU_NAMES.index("lleg")] > 0.05
+    assert moved[[0, 1, 3, 4, 5]].max() < 1e-12
+
+
+def test_pose_source_resolution_and_truth():
+    p = np.random.default_rng(2).normal(size=(5, 6, 3))
+    src = resolve_pose_source(("truth", p))
+    assert isinstance(src, TruthPoseSource)
+    np.testing.assert_array_equal(src(3, None), p[2])
+    np.testing.assert_array_equal(src.all_previous()[3], p[2])
+    with pytest.raises(ValueError, match="true positions"):
+        resolve_pose_source("truth")
+    with pytest.raises(ValueError, match="unknown pose_source"):
+        resolve_pose_source("nope")
+    assert isinstance(resolve_pose_source(None), ImuPoseSource)
+    sk = default_skeleton(1.6)
+    assert np.allclose(skeleton_from_meta({"skeleton": sk.to_dict()}).rest_joints, sk.rest_joints,
+                       atol=1e-6)
+    assert skeleton_from_meta({}).source == "default"

@@ -1,0 +1,157 @@
+"""Pipeline: methods on a Recording, registry, streaming == batch, the `magshield run` command."""
+
+import json
+
+import numpy as np
+import pytest
+from test_eskf import N_G, errors_deg, make_streams
+
+from magshield.constants import IMU_NAMES
+from magshield.interface.cli import main
+from magshield.method.pipeline import (
+    METHODS,
+    FusionStream,
+    fuse_arrays,
+    register_method,
+    run_method,
+    split_params,
+)
+from magshield.readings import Readings
+from magshield.recording import Recording
+
+
+def synthetic_recording(T=400, seed=0, disturb=False):
+    t, acc, gyr, mag, R = make_streams(T=T, M=6, seed=seed, rate_std=0.5)
+    if disturb:
+        mag = mag.copy()
+        mag[T // 2:, 0] *= 1.5  # larm in a strong field for the second half
+    rng = np.random.default_rng(seed)
+    p_W = rng.normal(0, 0.3, (T, 6, 3))
+    rec = Recording(t=t, acc_S=acc, gyr_S=gyr, mag_S=mag, earth_field_W=N_G * 50e-6,
+                    meta={"clip": "synthetic"}, truth={"true_p_W": p_W})
+    rec.validate()
+    return rec, R
+
+
+@pytest.mark.parametrize("method", ["eskf", "detector", "vqf", "madgwick"])
+def test_methods_give_readings_in_G(method, tmp_path):
+    rec, R = synthetic_recording(T=300)
+    r = run_method(rec, method)
+    assert isinstance(r, Readings) and r.method == method
+    r.validate()
+    assert r.R_GS.shape == (300, 6, 3, 3) and r.mag_used.shape == (300, 6)
+    # No linear acceleration in the streams: free acceleration ~0 once converged.
+    assert np.abs(r.acc_G[100:]).mean() < 0.3
+    e = errors_deg(r.R_GS[100:], R[100:])
+    assert e["total"].max() < 5.0
+    back = Readings.load(r.save(tmp_path / "r.npz"))
+    np.testing.assert_array_equal(back.R_GS, r.R_GS)
+    assert "R_GB" in back.extras and "valid" in back.extras
+
+
+def test_readings_frames_and_calibration():
+    rec, R = synthetic_recording(T=100)
+    R_SB = np.broadcast_to(np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]), (6, 3, 3)).copy()
+    rec.extras["calib_R_SB"] = R_SB
+    r = run_method(rec, "eskf")
+    np.testing.assert_allclose(r.extras["R_GB"], r.R_GS @ R_SB, atol=1e-14)
+    b_g, b_a = r.extras["b_gyr"], r.extras["b_acc"]
+    np.testing.assert_allclose(r.gyr_G, np.einsum("tnij,tnj->tni", r.R_GS, rec.gyr_S - b_g),
+                               atol=1e-12)
+    np.testing.assert_allclose(
+        r.acc_G, np.einsum("tnij,tnj->tni", r.R_GS, rec.acc_S - b_a) + [0, 0, -9.81], atol=1e-12)
+
+
+def test_streaming_pipeline_equals_batch_with_pose_aware_detector():
+    rec, _ = synthetic_recording(T=150, disturb=True, seed=2)
+    e, d = split_params({"k": 3}, 3)
+    batch = fuse_arrays(rec.acc_S, rec.gyr_S, rec.mag_S, rec.t, eskf_params=e, detector_params=d)
+    s = FusionStream(e, d)
+    for k in range(rec.num_frames):
+        fr = s.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
+        np.testing.assert_allclose(fr.R_GS, batch["R_GS"][k], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.acc_G, batch["acc_G"][k], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(s.last_flags, batch["detector_flag"][k])
+        np.testing.assert_array_equal(s.mag_used, batch["mag_used"][k])
+    # The disturbance on larm also switches off its nearest neighbours' magnetometers.
+    flags = batch["detector_flag"][100:]
+    assert not flags[:, 0].any()
+    assert (~flags).any(axis=0).sum() >= 2  # larm and at least the IMU whose neighbour it is
+
+
+def test_truth_and_callable_pose_sources():
+    rec, _ = synthetic_recording(T=120, disturb=True)
+    p = rec.truth["true_p_W"]
+    oracle = run_method(rec, "detector", pose_source=("truth", p))
+    assert oracle.params["pose_source"] == "truth (oracle)"
+    calls = []
+
+    def poser(k, prev):
+        calls.append(k)
+        assert prev.acc_G.shape == (6, 3)
+        return p[k - 1]
+
+    same = run_method(rec, "detector", pose_source=poser)
+    assert calls == list(range(1, 120))
+    np.testing.assert_allclose(same.R_GS, oracle.R_GS, atol=1e-12)
+
+
+def test_registry_and_params_errors():
+    rec, _ = synthetic_recording(T=50)
+    assert {"eskf", "detector", "vqf", "madgwick"} <= set(METHODS)
+    register_method("twice_eskf", lambda r, *, params=None, pose_source=None:
+                    run_method(r, "eskf", params=params))
+    assert run_method(rec, "twice_eskf").method == "eskf"
+    METHODS.pop("twice_eskf")
+    with pytest.raises(ValueError, match="available"):
+        run_method(rec, "nope")
+    with pytest.raises(ValueError, match="'bogus'"):
+        run_method(rec, "eskf", params={"bogus": 1})
+    r = run_method(rec, "detector", params={"eskf": {"mag_noise": 0.02}, "eps_m": 0.1})
+    assert r.params["eskf"]["mag_noise"] == 0.02 and r.params["detector"]["eps_m"] == 0.1
+
+
+def test_run_command(tmp_path, capsys):
+    rec, _ = synthetic_recording(T=80)
+    path = rec.save(tmp_path / "rec.npz")
+    out = tmp_path / "readings.npz"
+    assert main(["run", str(path), "--method", "eskf", "--out", str(out),
+                 "--params", json.dumps({"mag_noise": 0.01})]) == 0
+    text = capsys.readouterr().out
+    assert "eskf" in text and IMU_NAMES[0] in text
+    r = Readings.load(out)
+    assert r.method == "eskf" and r.params["eskf"]["mag_noise"] == 0.01
+    toml = tmp_path / "p.toml"
+    toml.write_text("[detector]\nk = 2\n")
+    assert main(["run", str(path), "--method", "detector", "--out", str(out), "--params",
+                 str(toml), "--pose-source", "truth"]) == 0
+    err = capsys.readouterr().err
+    assert "oracle" in err
+    assert Readings.load(out).params["detector"]["k"] == 2
+    # A recording without truth: the oracle path says what is missing.
+    raw = rec.raw()
+    raw.truth = {}
+    p2 = raw.save(tmp_path / "raw.npz")
+    assert main(["run", str(p2), "--out", str(out), "--pose-source", "truth"]) == 2
+    assert "true_p_W" in capsys.readouterr().err
+    assert main(["run", str(path), "--out", str(out), "--params", "{bad json"]) == 2
+    assert "JSON" in capsys.readouterr().err
+
+
+def test_end_to_end_simulated_clean_clip():
+    try:
+        from magshield.sim.clips import DEFAULT_CLIP, make_clip
+        from magshield.sim.simulate import simulate
+
+        rec = simulate(make_clip(DEFAULT_CLIP, duration_s=6.0), scene=None, sensor="ideal",
+                       rate_hz=100.0, seed=0)
+    except (ImportError, ValueError, KeyError) as e:  # the simulator or its clips not there yet
+        pytest.skip(f"simulator unavailable: {e}")
+    rec = rec.slice(0, min(rec.num_frames, 600))
+    from magshield.rotations import R_WG_from_earth_field
+
+    r = run_method(rec, "detector")
+    R_WG = R_WG_from_earth_field(rec.earth_field_W)
+    e = errors_deg(R_WG @ r.R_GS, rec.truth["true_R_WS"])
+    assert np.sqrt(np.mean(e["heading"] ** 2)) < 3.0, np.sqrt(np.mean(e["heading"] ** 2))
+    assert r.mag_used.mean() > 0.9
