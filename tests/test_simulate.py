@@ -155,10 +155,19 @@ def test_resampling_to_the_sensor_rate():
 
     if not hasattr(clips, "resample_clip"):
         pytest.skip("resample_clip not available yet")
-    clip120 = _clip(T=144, fps=120.0)
+    clip120 = _clip(T=145, fps=120.0)
     rec = simulate(clip120, scene=UniformEarthScene(), rate_hz=100.0)
     assert rec.rate_hz == pytest.approx(100.0)
     assert rec.t[-1] == pytest.approx(clip120.duration_s, abs=0.011)
+    # at the instants both rates share (every 50 ms) the joint angles are the clip's own
+    from magshield.rotations import log_so3
+    from magshield.skeleton import default_skeleton
+
+    R_clip, _ = default_skeleton().forward_kinematics(clip120.joint_R, clip120.trans)
+    k100, k120 = np.arange(0, rec.num_frames, 5), np.arange(0, clip120.num_frames, 6)
+    n = min(len(k100), len(k120))
+    R_err = rec.truth["true_joint_R_W"][k100[:n]] @ np.swapaxes(R_clip[k120[:n]], -1, -2)
+    assert np.degrees(np.linalg.norm(log_so3(R_err), axis=-1)).max() < 0.5
 
 
 def test_command_line_writes_a_recording(tmp_path, capsys):
@@ -176,3 +185,16 @@ def test_command_line_writes_a_recording(tmp_path, capsys):
     assert rec.num_frames == pytest.approx(501, abs=2)
     text = capsys.readouterr().out
     assert "rec.npz" in text and "frames" in text
+
+
+def test_command_line_reports_bad_input(tmp_path, capsys):
+    pytest.importorskip("magshield.sim.clips", reason="H2's clips package not landed")
+    from magshield.interface.cli import main
+
+    out = str(tmp_path / "x.npz")
+    assert main(["simulate", "--clip", str(tmp_path / "missing.npz"), "--out", out]) == 2
+    assert "missing.npz" in capsys.readouterr().err
+    assert main(["simulate", "--sensor", "cheapest", "--duration", "5", "--out", out]) == 2
+    assert "cheapest" in capsys.readouterr().err
+    assert main(["simulate", "--duration", "-1", "--out", out]) == 2
+    assert "--duration" in capsys.readouterr().err

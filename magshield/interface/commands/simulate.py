@@ -22,6 +22,7 @@ The same arguments and --seed give a bit-identical file.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -79,17 +80,25 @@ def run(args: argparse.Namespace) -> int:
     from magshield.sim.simulate import simulate
     from magshield.skeleton import default_skeleton
 
+    def fail(msg: str) -> int:
+        print(f"magshield simulate: error: {msg}", file=sys.stderr)
+        return 2
+
     if args.duration is not None and args.duration <= 0:
-        raise SystemExit(f"magshield simulate: --duration must be > 0, got {args.duration}")
+        return fail(f"--duration must be > 0, got {args.duration}")
     if args.height_m is not None and args.smpl_dir is not None:
-        raise SystemExit("magshield simulate: give --height-m or --smpl-dir, not both")
+        return fail("give --height-m or --smpl-dir, not both")
     t0 = time.perf_counter()
-    clip = _load_clip(args.clip, args.duration, args.seed, args.rate_hz)
-    skeleton = default_skeleton(args.height_m) if args.height_m is not None else None
-    rec = simulate(clip, scene=args.scene, sensor=args.sensor, rate_hz=args.rate_hz,
-                   seed=args.seed, skeleton=skeleton, perturb_placement=args.perturb_placement,
-                   show_progress=True, smpl_dir=args.smpl_dir, smooth_s=args.smooth_s)
-    out = rec.save(Path(args.out))
+    try:
+        clip = _load_clip(args.clip, args.duration, args.seed, args.rate_hz)
+        skeleton = default_skeleton(args.height_m) if args.height_m is not None else None
+        rec = simulate(clip, scene=args.scene, sensor=args.sensor, rate_hz=args.rate_hz,
+                       seed=args.seed, skeleton=skeleton,
+                       perturb_placement=args.perturb_placement, show_progress=True,
+                       smpl_dir=args.smpl_dir, smooth_s=args.smooth_s)
+        out = rec.save(Path(args.out))
+    except (ValueError, OSError, ImportError) as e:  # ClipError, SceneError, ... are ValueErrors
+        return fail(str(e))
     wall = time.perf_counter() - t0
     dur = float(rec.t[-1] - rec.t[0])
     norm = np.linalg.norm(rec.mag_S, axis=-1)
