@@ -154,7 +154,9 @@ def test_bad_requests_name_the_problem():
     with pytest.raises(ClipError, match="warp_speed"):
         make_clip("jog", warp_speed=9)
     with pytest.raises(ClipError, match="duration_s"):
-        make_clip("jog", duration_s=2.0)
+        make_clip("jog", duration_s=0.2)
+    short = make_clip("jog", duration_s=2.5)  # still / ramp shrink to fit a short clip
+    assert short.duration_s == pytest.approx(2.5) and short.meta["params"]["ramp_s"] < 1.0
 
 
 def test_random_clip_varies_type_heading_and_is_deterministic():

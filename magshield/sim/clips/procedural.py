@@ -20,6 +20,7 @@ degrees; knee flexion additionally within 0..150): :data:`JOINT_LIMITS_DEG`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
@@ -786,14 +787,22 @@ SPECS: dict[str, ClipSpec] = {s.name: s for s in (
 
 
 def build(name: str, p: ClipParams, *, seed: int = 0, fps: float = 100.0) -> MotionClip:
-    """Build built-in clip ``name`` with parameters ``p`` at ``fps`` (seeded jitter)."""
+    """Build built-in clip ``name`` with parameters ``p`` at ``fps`` (seeded jitter).
+
+    A clip shorter than twice its still + ramp lead-in (e.g. a 2.5 s test clip) gets both shrunk
+    so that they take half of it; short clips may then hold no full repetition (jump, squat)."""
     spec = SPECS[name]
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, got {fps}")
-    min_s = 2 * (p.still_s + p.ramp_s) + 0.5
-    if not (p.duration_s >= min_s):
-        raise ValueError(f"clip {name!r}: duration_s={p.duration_s} is too short, need at least "
-                         f"{min_s} s (2 x (still_s + ramp_s) + 0.5)")
+    if not (np.isfinite(p.duration_s) and p.duration_s >= 0.5):
+        raise ValueError(f"clip {name!r}: duration_s={p.duration_s} is too short, need >= 0.5 s")
+    if p.still_s < 0 or p.ramp_s <= 0:
+        raise ValueError(f"clip {name!r}: still_s must be >= 0 and ramp_s > 0, got "
+                         f"{p.still_s}, {p.ramp_s}")
+    lead = 2 * (p.still_s + p.ramp_s)
+    if lead > 0.5 * p.duration_s:  # short clip: shrink the still and ramp parts to half of it
+        f = 0.5 * p.duration_s / lead
+        p = dataclasses.replace(p, still_s=p.still_s * f, ramp_s=p.ramp_s * f)
     n = int(np.floor(p.duration_s * fps + 1e-9)) + 1
     t = np.arange(n) / fps
     rng = np.random.default_rng([seed, sum(map(ord, name))])
