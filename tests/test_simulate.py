@@ -1,6 +1,7 @@
 """simulate(): the full Recording, the magnetometer model, seeding and the command line."""
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,3 +199,25 @@ def test_command_line_reports_bad_input(tmp_path, capsys):
     assert "cheapest" in capsys.readouterr().err
     assert main(["simulate", "--duration", "-1", "--out", out]) == 2
     assert "--duration" in capsys.readouterr().err
+
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+@pytest.mark.skipif(not (SHARED / "data" / "cmu").is_dir(), reason="../shared/data/cmu absent")
+def test_captured_bvh_clip_is_smoothed_by_default():
+    """Raw CMU mocap through finite differences gives 300 m/s^2 spikes; the default smoothing
+    of captured clips (20 ms) brings the peaks to a human range (~50 m/s^2 for jumps)."""
+    clips = pytest.importorskip("magshield.sim.clips", reason="H2's clips package not landed")
+    path = sorted((SHARED / "data" / "cmu").glob("*.bvh"))[0]
+    clip = clips.load_clip(str(path))
+    clip = MotionClip(clip.name, clip.joint_q[:600], clip.trans[:600], clip.fps,
+                      source=clip.source)
+    rec = simulate(clip, sensor="ideal")
+    raw = simulate(clip, sensor="ideal", smooth_s=0.0)
+    assert rec.meta["simulator"]["smooth_s"] == pytest.approx(0.02)
+    peak = np.linalg.norm(rec.acc_S, axis=-1).max()
+    assert peak < 100.0
+    assert np.linalg.norm(raw.acc_S, axis=-1).max() > 1.5 * peak
+    # still physical: the truth is the smoothed motion the sensors saw
+    np.testing.assert_allclose(np.linalg.norm(rec.mag_S, axis=-1), 1.0, atol=1e-9)

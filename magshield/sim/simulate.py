@@ -42,6 +42,10 @@ FALLBACK_INCLINATION_DEG: float = 60.0
 #: Default placement perturbation for ``perturb_placement=True``.
 PERTURB_POS_STD_M: float = 0.02
 PERTURB_ROT_STD_DEG: float = 5.0
+#: Motion smoothing (Gaussian sigma, s) applied by default to captured clips (AMASS, BVH):
+#: finite differences of raw mocap at 100-120 Hz turn millimetre jitter into accelerometer
+#: spikes of 100-300 m/s^2 (CMU BVH, measured); 20 ms keeps motion up to ~8 Hz.
+CAPTURED_SMOOTH_S: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -123,7 +127,7 @@ def simulate(
     perturb_placement: bool = False,
     show_progress: bool = False,
     smpl_dir: str | None = None,
-    smooth_s: float = 0.0,
+    smooth_s: float | None = None,
     placement: ImuPlacement | None = None,
 ) -> Recording:
     """Simulate six body-worn IMUs playing ``clip`` in ``scene``; returns a full Recording.
@@ -135,15 +139,18 @@ def simulate(
     skeleton: rest geometry (default: the clip's SMPL body with ``smpl_dir``, else the default
         adult). perturb_placement: seeded random IMU placement / mounting (data augmentation);
         ``placement`` gives one explicitly instead. smooth_s: motion smoothing sigma, s (see
-        :mod:`magshield.sim.playback`). show_progress: a progress bar over frames.
+        :mod:`magshield.sim.playback`); None: 0 for procedural clips, :data:`CAPTURED_SMOOTH_S`
+        for captured ones. show_progress: a progress bar over frames.
     """
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    if not (smooth_s >= 0 and math.isfinite(smooth_s)):
-        raise ValueError(f"smooth_s must be >= 0 (seconds), got {smooth_s}")
     seed = int(seed)
     s_place, s_sensor = np.random.SeedSequence(seed).spawn(2)
     clip = _resolve_clip(clip, seed)
+    if smooth_s is None:
+        smooth_s = 0.0 if clip.source == "procedural" else CAPTURED_SMOOTH_S
+    if not (smooth_s >= 0 and math.isfinite(smooth_s)):
+        raise ValueError(f"smooth_s must be >= 0 (seconds), got {smooth_s}")
     model = get_sensor_model(sensor)
     scn = _resolve_scene(scene)
     if skeleton is None:

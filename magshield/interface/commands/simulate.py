@@ -7,7 +7,7 @@ magnitude), corrupted by a sensor error model; the file also holds the full trut
 examples:
   magshield simulate --clip walk_turns --scene office --sensor consumer --out rec.npz
   magshield simulate --clip walk_turns --duration 10 --seed 3 --perturb-placement --out aug.npz
-  magshield simulate --clip ~/amass/01_01_poses.npz --smpl-dir ~/smpl --smooth-s 0.02 --out a.npz
+  magshield simulate --clip ~/amass/01_01_poses.npz --smpl-dir ~/smpl --smooth-s 0.03 --out a.npz
   magshield simulate --clip walk --sensor my_imu.toml --rate-hz 60 --out rec60.npz
 
 --clip takes a built-in name (see 'magshield clips'), an AMASS .npz or a .bvh file.
@@ -49,8 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder with your SMPL model files: skeleton from the clip's betas")
     parser.add_argument("--perturb-placement", action="store_true",
                         help="seeded random IMU placement and mounting (data augmentation)")
-    parser.add_argument("--smooth-s", type=float, default=0.0,
-                        help="Gaussian smoothing of the motion, sigma in s (captured clips)")
+    parser.add_argument("--smooth-s", type=float, default=None,
+                        help="Gaussian smoothing of the motion, sigma in s (default: 0 for "
+                             "built-in clips, 0.02 for AMASS / BVH files)")
     parser.add_argument("--out", required=True, help="output Recording .npz")
     parser.add_argument("--rrd", default=None, metavar="PATH",
                         help="also write a rerun recording (.rrd) of it (magshield view PATH)")
