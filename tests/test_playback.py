@@ -230,3 +230,19 @@ def test_builtin_clips_match_finite_differences(humanoid, name):
     assert np.abs(kin.acc_S[1:-1] - f_fd).max() < 0.01 * peak + 0.02
     w_fd = angular_velocity_from_rotations(kin.R_WS, dt, frame="body")
     assert np.abs(kin.gyr_S[1:-1] - w_fd[1:-1]).max() < 0.01 * np.abs(w_fd).max() + 2e-3
+
+
+def test_integrated_gyro_tracks_true_orientation(humanoid):
+    """Strapdown integration of gyr_S from the first true orientation follows true R_WS."""
+    from magshield.rotations import exp_so3, log_so3
+
+    clip = smooth_test_clip(4.0)
+    kin = play(humanoid, clip)
+    dt = 1.0 / clip.fps
+    R = kin.R_WS[0].copy()
+    worst = 0.0
+    for t in range(1, kin.num_frames):
+        R = R @ exp_so3(0.5 * (kin.gyr_S[t - 1] + kin.gyr_S[t]) * dt)  # trapezoid, body frame
+        err = np.linalg.norm(log_so3(np.swapaxes(R, -1, -2) @ kin.R_WS[t]), axis=-1)
+        worst = max(worst, float(err.max()))
+    assert np.degrees(worst) < 0.2, np.degrees(worst)
