@@ -83,14 +83,17 @@ def accuracy(corrs: dict[str, YawCorrector], duration_s: float, rooms: int, sens
     clip_names = clips or [c.name for c in list_clips()]
     if scenes is None:
         scenes = [s.name for s in list_scenes() if s.name != "clean"]
-    scene_objs = [("curated", load_scene(n)) for n in scenes]
-    scene_objs += [("room", random_room(HELD_OUT_ROOM_SEED0 + k)) for k in range(rooms)]
+    scene_objs = [("curated", n) for n in scenes] + [("room", k) for k in range(rooms)]
     rows = []
     # Each disturbed scene gets one clip (cycled) to bound the run time; clean gets every clip.
     cases = [(kind, sc, clip_names[i % len(clip_names)]) for i, (kind, sc) in enumerate(scene_objs)]
-    cases += [("clean", load_scene("clean"), cn) for cn in clip_names]
+    cases += [("clean", "clean", cn) for cn in clip_names]
     for i, (kind, scene, cname) in enumerate(cases):
         clip = make_clip(cname, duration_s=duration_s, seed=0)
+        if kind == "room":  # held-out seeds, far from any training seed's stream
+            scene = random_room(HELD_OUT_ROOM_SEED0 + scene, walk_path_W=clip.trans)
+        else:
+            scene = load_scene(scene)
         rec = simulate(clip, scene=scene, sensor=sensor, seed=1000 + i)
         base = run_method(rec.raw(), "detector")
         row = {"kind": kind, "scene": scene.name, "clip": cname, "frames": rec.num_frames,

@@ -175,7 +175,7 @@ def apply_yaw_walk(readings: Readings, walk: np.ndarray) -> Readings:
 def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dict, dict]:
     """One sequence -> (arrays: features, labels, mag_used, true_disturbed; metadata)."""
     from ..method.pipeline import run_method
-    from .random_room import RandomRoomParams, random_room
+    from .random_room import random_room
     from .scenes import load_scene
     from .simulate import simulate
 
@@ -185,8 +185,8 @@ def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dic
     if clean:
         scene = load_scene("clean")
     else:
-        params = RandomRoomParams(**cfg.room) if cfg.room else None
-        scene = random_room(np.random.default_rng(room_seed), params)
+        # Sources keep clear of the actual path (random_room's advice for synthesis).
+        scene = random_room(room_seed, cfg.room or None, walk_path_W=clip.trans)
     sensor = str(cfg.sensors[int(rng.integers(len(cfg.sensors)))])
     perturb = bool(rng.random() < cfg.perturb_placement)
     sim_seed = int(rng.integers(2**31))

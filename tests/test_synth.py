@@ -1,0 +1,95 @@
+"""Training-data synthesis: same seed same shards, worker-count independence, resume, labels."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from magshield.method.corrector.train import load_sequences, read_shard
+from magshield.sim.synth import SynthConfig, SynthError, shard_path, synthesize
+
+TINY = {"num_shards": 3, "sequences_per_shard": 1, "duration_s": 7.0, "seed": 7,
+        "sensors": ("consumer",), "perturb_placement": 0.5, "clean_fraction": 0.0}
+
+
+def _arrays(path):
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth_a")
+    manifest = synthesize(SynthConfig.from_dict(TINY), out, workers=1)
+    return out, manifest
+
+
+def test_shards_manifest_and_contents(first_run):
+    out, manifest = first_run
+    assert manifest["complete"] and len(manifest["shards"]) == 3
+    assert manifest["frames_per_s_per_worker"] > 0
+    s = read_shard(shard_path(out, 0))
+    assert s.features.shape[1] == 63 and s.labels.shape[1] == 5
+    assert s.features.shape[0] == s.offsets[-1] == s.mag_used.shape[0]
+    # About 7 s at 100 Hz.
+    assert 690 <= s.offsets[-1] <= 710
+    # Metadata traces the sample to its clip, scene and seeds.
+    meta = s.meta[0]
+    for key in ("clip", "clip_key", "scene", "sensor", "sim_seed", "room_seed", "shard"):
+        assert key in meta
+    # Labels are angles; gravity in the root frame is a unit vector.
+    assert np.all(np.abs(s.labels) <= np.pi)
+    np.testing.assert_allclose(np.linalg.norm(s.features[:, :3], axis=1), 1.0, atol=1e-4)
+    data = load_sequences(out)
+    assert data.num_sequences == 3
+    assert len({m["clip_key"] for m in data.meta}) == 3
+
+
+def test_same_seed_same_bytes_and_resume_without_duplicates(first_run, tmp_path):
+    out_a, _ = first_run
+    out_b = tmp_path / "synth_b"
+    cfg = SynthConfig.from_dict(TINY)
+    # An "interrupted" run: only shard 1 finished, plus a stale temp file of a killed write.
+    synthesize(SynthConfig.from_dict({**TINY, "num_shards": 2}), out_b, workers=1)
+    shard_path(out_b, 0).unlink()
+    (out_b / "shard_00002.npz.abc.tmp").write_bytes(b"half")
+    mtime1 = shard_path(out_b, 1).stat().st_mtime_ns
+    manifest = synthesize(cfg, out_b, workers=2)  # resumes, with another worker count
+    assert manifest["complete"]
+    assert shard_path(out_b, 1).stat().st_mtime_ns == mtime1  # finished shard kept
+    assert sorted(e["index"] for e in manifest["shards"]) == [0, 1, 2]
+    assert not list(out_b.glob("*.tmp"))
+    for i in range(3):
+        a, b = _arrays(shard_path(out_a, i)), _arrays(shard_path(out_b, i))
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"shard {i} key {k}")
+    # Shards differ from each other (independent seeds).
+    assert not np.array_equal(_arrays(shard_path(out_a, 0))["features"],
+                              _arrays(shard_path(out_a, 1))["features"])
+    # Another config into the same folder is refused by name.
+    with pytest.raises(SynthError, match="another config"):
+        synthesize(SynthConfig.from_dict({**TINY, "seed": 8}), out_b)
+    m = json.loads((out_b / "manifest.json").read_text())
+    assert m["config_hash"] == cfg.shard_hash()
+
+
+def test_naive_variant_labels_follow_the_walk(tmp_path):
+    cfg = SynthConfig.from_dict({**TINY, "num_shards": 1, "variant": "naive",
+                                 "naive_walk_deg_per_sqrt_s": 20.0})
+    synthesize(cfg, tmp_path)
+    s = read_shard(shard_path(tmp_path, 0))
+    assert s.meta[0]["scene"] == "clean" and s.meta[0]["walk_seed"] is not None
+    # 20 deg/sqrt(s) over 7 s: the walk's spread dwarfs a clean filter's relative yaw error.
+    assert np.degrees(np.abs(s.labels[-20:]).mean()) > 3.0
+
+
+def test_bad_config_is_refused(tmp_path):
+    with pytest.raises(SynthError, match="unknown synth config"):
+        SynthConfig.from_dict({"shards": 3})
+    with pytest.raises(SynthError, match="variant"):
+        SynthConfig(variant="fancy")
+    with pytest.raises(SynthError, match="clips"):
+        synthesize(SynthConfig(clips="/nonexistent/folder", num_shards=1), tmp_path)
