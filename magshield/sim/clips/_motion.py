@@ -31,7 +31,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from ...constants import NUM_JOINTS, SMPL_JOINT_NAMES
-from ...rotations import exp_so3, matrix_to_quat, rot_z
+from ...rotations import exp_so3, matrix_to_quat, quat_multiply, rot_z
 from ...skeleton import Skeleton
 
 J = {name: i for i, name in enumerate(SMPL_JOINT_NAMES)}
@@ -59,6 +59,40 @@ def ry(a) -> np.ndarray:
 def rz(a) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     return exp_so3(a[..., None] * np.array([0.0, 0.0, 1.0]))
+
+
+def _q_axis(a, k: int) -> np.ndarray:
+    a = 0.5 * np.asarray(a, dtype=float)
+    q = np.zeros(a.shape + (4,))
+    q[..., 0] = np.cos(a)
+    q[..., k] = np.sin(a)
+    return q
+
+
+def qx(a) -> np.ndarray:
+    """(T,) rad -> (T, 4) quaternion (w, x, y, z) of the rotation about x (same as ``rx``)."""
+    return _q_axis(a, 1)
+
+
+def qy(a) -> np.ndarray:
+    return _q_axis(a, 2)
+
+
+def qz(a) -> np.ndarray:
+    return _q_axis(a, 3)
+
+
+def qmul(*qs: np.ndarray) -> np.ndarray:
+    """Hamilton product of several (..., 4) quaternions, left to right (like ``R1 @ R2 @ ...``)."""
+    out = qs[0]
+    for q in qs[1:]:
+        out = quat_multiply(out, q)
+    return out
+
+
+def qmirror(q: np.ndarray) -> np.ndarray:
+    """Quaternion form of :func:`mirror`: (w, x, y, z) -> (w, x, -y, -z)."""
+    return q * np.array([1.0, 1.0, -1.0, -1.0])
 
 
 def mirror(R: np.ndarray) -> np.ndarray:
@@ -107,6 +141,12 @@ def continuous_quat(q: np.ndarray) -> np.ndarray:
 def pose_to_quat(R_local: np.ndarray) -> np.ndarray:
     """(T, 24, 3, 3) local rotations -> (T, 24, 4) (w, x, y, z), sign-continuous over time."""
     return continuous_quat(matrix_to_quat(R_local))
+
+
+def root_quat(psi: np.ndarray, q_pelvis_C: np.ndarray | None = None) -> np.ndarray:
+    """(T, 4) quaternion form of :func:`root_rotation`."""
+    q = qmul(qz(psi), qx(np.full(np.shape(psi), np.pi / 2)))
+    return q if q_pelvis_C is None else qmul(q, q_pelvis_C)
 
 
 def root_rotation(psi: np.ndarray, R_pelvis_C: np.ndarray | None = None) -> np.ndarray:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ...constants import NUM_JOINTS
+from ...rotations import quat_to_matrix
 from ...skeleton import Skeleton, default_skeleton
 from ..clip import MotionClip
 from ._motion import (
@@ -36,13 +37,12 @@ from ._motion import (
     deg,
     envelope,
     ground_translation,
-    identity_pose,
-    mirror,
-    pose_to_quat,
-    root_rotation,
-    rx,
-    ry,
-    rz,
+    qmirror,
+    qmul,
+    qx,
+    qy,
+    qz,
+    root_quat,
     smoothstep,
     window,
 )
@@ -77,34 +77,35 @@ def body_pose(par: dict[str, np.ndarray], T: int) -> tuple[np.ndarray, np.ndarra
     s_sh_flex (forwards about the lateral axis), s_sh_horiz (horizontal flexion), s_elbow
     (flexion), s_wrist (flexion).
 
-    Returns ``R_local`` (T, 24, 3, 3) (row 0 identity) and ``R_pelvis_C`` (T, 3, 3), the pelvis
-    rotation in C that :func:`._motion.root_rotation` puts under the heading.
+    Built as products of elementary quaternions (cheaper than matrices, sign-continuous in time).
+    Returns ``q_local`` (T, 24, 4) (w, x, y, z) (row 0 identity) and ``q_pelvis_C`` (T, 4), the
+    pelvis rotation in C that :func:`._motion.root_quat` puts under the heading.
     """
     def g(name: str) -> np.ndarray:
         v = par.get(name, STANDING.get(name, 0.0))
         return deg(np.broadcast_to(np.asarray(v, dtype=float), (T,)))
 
-    R = identity_pose(T)
-    R_pelvis = ry(g("pelvis_yaw")) @ rz(g("pelvis_roll")) @ rx(g("pelvis_tilt"))
-    spine = ry(g("spine_twist") / 3) @ rz(g("spine_side") / 3) @ rx(g("spine_flex") / 3)
+    Q = np.zeros((T, NUM_JOINTS, 4))
+    Q[..., 0] = 1.0
+    q_pelvis = qmul(qy(g("pelvis_yaw")), qz(g("pelvis_roll")), qx(g("pelvis_tilt")))
+    spine = qmul(qy(g("spine_twist") / 3), qz(g("spine_side") / 3), qx(g("spine_flex") / 3))
     for j in ("spine1", "spine2", "spine3"):
-        R[:, J[j]] = spine
-    R[:, J["neck"]] = ry(g("neck_turn")) @ rx(g("neck_flex"))
-    R[:, J["head"]] = ry(g("head_turn")) @ rz(g("head_side")) @ rx(g("head_flex"))
+        Q[:, J[j]] = spine
+    Q[:, J["neck"]] = qmul(qy(g("neck_turn")), qx(g("neck_flex")))
+    Q[:, J["head"]] = qmul(qy(g("head_turn")), qz(g("head_side")), qx(g("head_flex")))
     for s, side in (("l", "left"), ("r", "right")):
-        f = (lambda M: M) if s == "l" else mirror
-        R[:, J[f"{side}_hip"]] = f(ry(g(f"{s}_hip_rot")) @ rz(g(f"{s}_hip_abd"))
-                                   @ rx(-g(f"{s}_hip_flex")))
-        R[:, J[f"{side}_knee"]] = f(rx(g(f"{s}_knee")))
-        R[:, J[f"{side}_ankle"]] = f(rz(-g(f"{s}_ankle_inv")) @ rx(-g(f"{s}_ankle")))
-        R[:, J[f"{side}_foot"]] = f(rx(-g(f"{s}_toe")))
-        R[:, J[f"{side}_collar"]] = f(rz(g(f"{s}_collar_elev")))
-        R[:, J[f"{side}_shoulder"]] = f(
-            ry(-g(f"{s}_sh_horiz")) @ rx(-g(f"{s}_sh_flex")) @ rz(g(f"{s}_sh_elev") - np.pi / 2)
-        )
-        R[:, J[f"{side}_elbow"]] = f(ry(-g(f"{s}_elbow")))
-        R[:, J[f"{side}_wrist"]] = f(rz(-g(f"{s}_wrist")))
-    return R, R_pelvis
+        f = (lambda q: q) if s == "l" else qmirror
+        Q[:, J[f"{side}_hip"]] = f(qmul(qy(g(f"{s}_hip_rot")), qz(g(f"{s}_hip_abd")),
+                                        qx(-g(f"{s}_hip_flex"))))
+        Q[:, J[f"{side}_knee"]] = f(qx(g(f"{s}_knee")))
+        Q[:, J[f"{side}_ankle"]] = f(qmul(qz(-g(f"{s}_ankle_inv")), qx(-g(f"{s}_ankle"))))
+        Q[:, J[f"{side}_foot"]] = f(qx(-g(f"{s}_toe")))
+        Q[:, J[f"{side}_collar"]] = f(qz(g(f"{s}_collar_elev")))
+        Q[:, J[f"{side}_shoulder"]] = f(qmul(qy(-g(f"{s}_sh_horiz")), qx(-g(f"{s}_sh_flex")),
+                                             qz(g(f"{s}_sh_elev") - np.pi / 2)))
+        Q[:, J[f"{side}_elbow"]] = f(qy(-g(f"{s}_elbow")))
+        Q[:, J[f"{side}_wrist"]] = f(qz(-g(f"{s}_wrist")))
+    return Q, q_pelvis
 
 
 def keyframe_track(t: np.ndarray, times, values) -> np.ndarray:
@@ -255,8 +256,9 @@ def _stride_speed(style: GaitStyle, stride_hz: float, scale: float, skeleton: Sk
     fps = 100.0
     t = np.arange(int(round(fps / stride_hz)) + 1) / fps
     par = gait_params(t * stride_hz, np.ones_like(t), style, scale)
-    R, R_pel = body_pose(par, t.size)
-    R[:, 0] = root_rotation(np.zeros(t.size), R_pel)
+    Q, q_pel = body_pose(par, t.size)
+    Q[:, 0] = root_quat(np.zeros(t.size), q_pel)
+    R = quat_to_matrix(Q)
     tr = ground_translation(skeleton, R, fps, smooth_s=0.0)
     return float(np.linalg.norm(tr[-1, :2] - tr[0, :2]) * stride_hz)
 
@@ -421,15 +423,16 @@ class _Frame:
 def _finish(name: str, fr: _Frame, par: dict[str, np.ndarray], psi: np.ndarray, *,
             air_m: np.ndarray | None = None, extra_xy: np.ndarray | None = None,
             seed: int = 0, info: dict | None = None) -> MotionClip:
-    R, R_pel = body_pose(par, fr.T)
-    R[:, 0] = root_rotation(psi, R_pel)
+    Q, q_pel = body_pose(par, fr.T)
+    Q[:, 0] = root_quat(psi, q_pel)
+    R = quat_to_matrix(Q)
     trans = ground_translation(fr.skeleton, R, fr.fps, air_m=air_m, extra_xy=extra_xy)
     trans = centre_path(trans, fr.p.centre_xy)
     meta = {"params": _params_dict(fr.p), "seed": int(seed), "heading_convention":
             "root = rot_z(psi) @ R_x(90 deg); heading psi faces (sin psi, -cos psi, 0) in W"}
     if info:
         meta.update(info)
-    return MotionClip(name=name, joint_q=pose_to_quat(R), trans=trans, fps=fr.fps,
+    return MotionClip(name=name, joint_q=Q, trans=trans, fps=fr.fps,
                       source="procedural", meta=meta)
 
 
