@@ -194,8 +194,6 @@ def plot_distributions(per_scene: dict[str, dict[str, np.ndarray]], path: str | 
 def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
                  command: str | None = None) -> Path:
     """report.md with tables and PNG plots for a :class:`magshield.eval.suite.SuiteResult`."""
-    from .suite import code_versions
-
     out = Path(out_dir)
     plots = out / "plots"
     suite = result.suite
@@ -242,7 +240,8 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
         tf = ", ".join(json.dumps(t, sort_keys=True) for t in sc.transforms)
         lines += [f"### {sc.id}", "",
                   f"scene `{srows[0]['scene']}`, clip `{srows[0]['clip']}`, sensor "
-                  f"`{sc.sensor}`, seed {sc.seed}, {sc.duration_s} s"
+                  f"`{sc.sensor}`, seed {sc.seed}, "
+                  + (f"{sc.duration_s:g} s" if sc.duration_s else "the clip's own length")
                   + (f", transforms: {tf}" if tf else ""), ""]
         okr = [r for r in srows if r["status"] == "ok"]
         if okr:
@@ -274,7 +273,7 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
     if result.errors:
         lines += ["## Failed scenarios", ""]
         lines += [f"- `{sid}`: {msg}" for sid, msg in result.errors.items()] + [""]
-    v = code_versions()
+    v = result.versions
     lines += ["## Versions", "", ", ".join(f"{k} `{v[k]}`" for k in sorted(v)), ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))

@@ -58,7 +58,6 @@ import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -278,9 +277,11 @@ def _tree_sha(paths: Iterable[Path]) -> str:
     return h.hexdigest()[:16]
 
 
-@lru_cache(maxsize=1)
 def code_versions() -> dict[str, str]:
-    """Hashes of the source each cached stage depends on (recomputed once per process)."""
+    """Hashes of the source each cached stage depends on.
+
+    :func:`run_suite` takes them once at its start and hands them to its workers, so all keys
+    of one run agree even if a source file is edited while it runs."""
     common = [_PKG / f for f in ("constants.py", "rotations.py", "skeleton.py", "recording.py")]
     sim = list((_PKG / "sim").rglob("*.py")) + list((_PKG / "sim").rglob("*.toml"))
     scenes_dir = _PKG.parent / "scenes"
@@ -307,21 +308,24 @@ def _hash(obj: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def recording_key(sc: Scenario) -> str:
-    v = code_versions()
+def recording_key(sc: Scenario, versions: dict[str, str] | None = None) -> str:
+    v = versions or code_versions()
     return _hash({"scenario": sc.key_dict(), "sim": v["sim"], "schema": v["recording_schema"],
                   "cache": v["cache"]})
 
 
-def run_key(sc: Scenario, method: str, params: dict[str, Any]) -> str:
-    v = code_versions()
-    return _hash({"rec": recording_key(sc), "method": method, "params": params,
+def run_key(sc: Scenario, method: str, params: dict[str, Any],
+            versions: dict[str, str] | None = None) -> str:
+    v = versions or code_versions()
+    return _hash({"rec": recording_key(sc, v), "method": method, "params": params,
                   "code": v["method"], "schema": v["readings_schema"]})
 
 
-def metrics_key(sc: Scenario, method: str, params: dict[str, Any], metrics: dict) -> str:
-    return _hash({"run": run_key(sc, method, params), "metrics": metrics,
-                  "code": code_versions()["metrics"]})
+def metrics_key(sc: Scenario, method: str, params: dict[str, Any], metrics: dict,
+                versions: dict[str, str] | None = None) -> str:
+    v = versions or code_versions()
+    return _hash({"run": run_key(sc, method, params, v), "metrics": metrics,
+                  "code": v["metrics"]})
 
 
 # ---- one scenario -----------------------------------------------------------------------------
@@ -399,14 +403,16 @@ def _status_of(exc: BaseException, prefix: str = "skipped") -> str:
 
 
 def process_scenario(sc: Scenario, methods: list[str], method_params: dict[str, dict],
-                     metrics: dict, cache_root: str) -> dict[str, Any]:
+                     metrics: dict, cache_root: str,
+                     versions: dict[str, str] | None = None) -> dict[str, Any]:
     """Compute whatever of one scenario is not cached yet. Returns counts and per-method status.
 
     Runs in a worker process; everything it makes goes to the cache folder.
     """
     cache = Cache(Path(cache_root))
+    versions = versions or code_versions()
     stats = {"simulated": 0, "methods_run": 0, "evaluated": 0, "status": {}}
-    rk = recording_key(sc)
+    rk = recording_key(sc, versions)
     rec: Recording | None = None
 
     def get_rec() -> Recording:
@@ -423,12 +429,12 @@ def process_scenario(sc: Scenario, methods: list[str], method_params: dict[str, 
 
     for m in methods:
         params = method_params.get(m, {})
-        ek = metrics_key(sc, m, params, metrics)
+        ek = metrics_key(sc, m, params, metrics, versions)
         if cache.eval(ek).exists():
             stats["status"][m] = "ok"
             continue
         try:
-            r_path = cache.run(run_key(sc, m, params))
+            r_path = cache.run(run_key(sc, m, params, versions))
             if r_path.exists():
                 rd = Readings.load(r_path)
             else:
@@ -505,12 +511,14 @@ class SuiteResult:
     series: dict[tuple[str, str], Path]
     cache: Cache
     errors: dict[str, str] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
 
     def recording(self, scenario: Scenario) -> Recording:
-        return Recording.load(self.cache.rec(recording_key(scenario)))
+        return Recording.load(self.cache.rec(recording_key(scenario, self.versions or None)))
 
     def readings(self, scenario: Scenario, method: str) -> Readings | None:
-        p = self.cache.run(run_key(scenario, method, self.suite.method_params.get(method, {})))
+        p = self.cache.run(run_key(scenario, method, self.suite.method_params.get(method, {}),
+                                   self.versions or None))
         return Readings.load(p) if p.exists() else None
 
 
@@ -543,16 +551,18 @@ def run_suite(suite: Suite | str | os.PathLike, out_dir: str | os.PathLike | Non
     out = Path(out_dir) if out_dir is not None else Path("out") / suite.name
     cache = Cache(Path(cache_dir) if cache_dir is not None else out / "cache")
     cache.root.mkdir(parents=True, exist_ok=True)
+    versions = code_versions()
     todo = [sc for sc in suite.scenarios
             if not all(cache.eval(metrics_key(sc, m, suite.method_params.get(m, {}),
-                                              suite.metrics)).exists() for m in suite.methods)]
+                                              suite.metrics, versions)).exists()
+                       for m in suite.methods)]
     stats = {"scenarios": len(suite.scenarios), "simulated": 0, "methods_run": 0, "evaluated": 0,
              "failed": 0, "cached_scenarios": len(suite.scenarios) - len(todo)}
     status: dict[str, dict[str, str]] = {}
     errors: dict[str, str] = {}
     n_workers = workers if workers is not None else min(len(todo), os.cpu_count() or 1)
     n_workers = max(1, min(n_workers, max(len(todo), 1)))
-    args = (suite.methods, suite.method_params, suite.metrics, str(cache.root))
+    args = (suite.methods, suite.method_params, suite.metrics, str(cache.root), versions)
     bar = progress(total=len(todo), desc=f"suite {suite.name}", unit="scenario",
                    enabled=show_progress)
 
@@ -587,9 +597,9 @@ def run_suite(suite: Suite | str | os.PathLike, out_dir: str | os.PathLike | Non
                 except Exception as e:  # noqa: BLE001
                     collect(futs[f], e)
     bar.close()
-    rows, series = collect_rows(suite, cache, status, errors)
+    rows, series = collect_rows(suite, cache, status, errors, versions)
     return SuiteResult(suite=suite, rows=rows, stats=stats, series=series, cache=cache,
-                       errors=errors)
+                       errors=errors, versions=versions)
 
 
 def scenario_fields(sc: Scenario) -> dict[str, Any]:
@@ -600,7 +610,7 @@ def scenario_fields(sc: Scenario) -> dict[str, Any]:
 
 
 def collect_rows(suite: Suite, cache: Cache, status: dict[str, dict[str, str]] | None = None,
-                 errors: dict[str, str] | None = None
+                 errors: dict[str, str] | None = None, versions: dict[str, str] | None = None
                  ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], Path]]:
     """Rows for every (scenario, method) from the cache (status for the ones not there)."""
     status = status or {}
@@ -609,7 +619,7 @@ def collect_rows(suite: Suite, cache: Cache, status: dict[str, dict[str, str]] |
     series: dict[tuple[str, str], Path] = {}
     for sc in suite.scenarios:
         for m in suite.methods:
-            key = metrics_key(sc, m, suite.method_params.get(m, {}), suite.metrics)
+            key = metrics_key(sc, m, suite.method_params.get(m, {}), suite.metrics, versions)
             row: dict[str, Any] = {**scenario_fields(sc), "method": m}
             p = cache.eval(key)
             if p.exists():

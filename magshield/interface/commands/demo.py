@@ -27,7 +27,6 @@ from pathlib import Path
 
 DEFAULT_METHODS = ("eskf", "detector", "magshield", "vqf", "madgwick")
 DEFAULT_SCENE = "office"
-DEFAULT_DURATION_S = 20.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,8 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default=DEFAULT_SCENE,
                         help=f"scene name or .toml path (default {DEFAULT_SCENE}; see "
                         "magshield scenes)")
-    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
-                        help=f"clip length in seconds (default {DEFAULT_DURATION_S:g})")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="clip length in seconds (default: the clip's own, 24 s for the "
+                        "default walk_turns)")
     parser.add_argument("--sensor", default="consumer",
                         help="sensor preset: ideal, consumer, mocap (default consumer)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from magshield.eval.suite import Scenario, Suite, SuiteError, run_suite
 
     t0 = time.perf_counter()
-    if not args.duration > 0:
+    if args.duration is not None and not args.duration > 0:
         print(f"magshield demo: --duration must be positive, got {args.duration}", file=sys.stderr)
         return 2
     clip = args.clip
@@ -71,14 +71,15 @@ def run(args: argparse.Namespace) -> int:
     if Path(clip).suffix in (".npz", ".bvh"):
         clip = str(Path(clip).resolve())
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    dur = "its own length" if args.duration is None else f"{args.duration:g} s"
     sc = Scenario(scene=scene, clip=clip, sensor=args.sensor, seed=args.seed,
                   duration_s=args.duration, name="demo")
     suite = Suite(name="demo", scenarios=[sc], methods=methods,
                   description=f"`magshield demo`: clip `{clip}` through scene `{args.scene}`, "
-                  f"{args.duration:g} s, `{args.sensor}` sensors, seed {args.seed}.",
+                  f"{dur}, `{args.sensor}` sensors, seed {args.seed}.",
                   metrics={"warmup_s": 1.0})
     out: Path = args.out
-    print(f"demo: clip {clip!r}, scene {args.scene!r}, {args.duration:g} s, sensor "
+    print(f"demo: clip {clip!r}, scene {args.scene!r}, {dur}, sensor "
           f"{args.sensor!r}, methods {', '.join(methods)}")
     try:
         result = run_suite(suite, out, workers=1)
