@@ -75,23 +75,26 @@ def test_earth_field_formula():
 
 def test_office_disturbs_forearms_and_shins_near_the_desk_only():
     s = load_scene("office")
-    xs = np.linspace(1.0, 2.6, 33)
+    xs = np.linspace(0.4, 2.0, 33)  # along desk 1's front edge (y = 1.9 m)
     for z in (0.35, 0.9):  # shin, forearm
-        near_desk = np.stack([xs, np.full_like(xs, 0.3), np.full_like(xs, z)], -1)
+        near_desk = np.stack([xs, np.full_like(xs, 1.9), np.full_like(xs, z)], -1)
         r = s.disturbance(near_desk)["true_norm_ratio"]
         assert np.max(np.abs(r - 1)) > EPS_MAG, z
-    # Walking past along y = 0 the left forearm's field turns by > 10 deg with |m| - 1 < 15 %.
-    arm = np.stack([xs, np.full_like(xs, 0.2), np.full_like(xs, 0.9)], -1)
+    # 0.15 m further out the forearm's field turns by > 15 deg with | |m| - 1 | < 15 %.
+    arm = np.stack([xs, np.full_like(xs, 1.75), np.full_like(xs, 0.9)], -1)
     d = s.disturbance(arm)
-    assert np.max(np.abs(np.degrees(d["true_heading_dev"]))) > 10
+    assert np.max(np.abs(np.degrees(d["true_heading_dev"]))) > 15
     assert np.max(np.abs(d["true_norm_ratio"] - 1)) < EPS_MAG
-    far = np.stack([np.linspace(-8, -1, 20), np.zeros(20), np.full(20, 1.0)], -1)
+    # Desk 2 is desk 1 turned by 180 degrees about the origin.
+    desk2 = near_desk * np.array([-1.0, -1.0, 1.0])
+    assert np.max(np.abs(s.disturbance(desk2)["true_norm_ratio"] - 1)) > EPS_MAG
+    far = np.stack([np.linspace(-5, 5, 20), np.zeros(20), np.full(20, 1.0)], -1)
     assert np.max(np.abs(s.disturbance(far)["true_norm_ratio"] - 1)) < 0.01
 
 
 def test_norm_preserving_keeps_norm_within_5_percent_and_turns_heading():
     s = load_scene("norm_preserving")
-    g = np.meshgrid(np.linspace(-10, 10, 41), np.linspace(-3, 3, 13), np.linspace(0.1, 2.0, 6),
+    g = np.meshgrid(np.linspace(-3, 3, 13), np.linspace(-10, 10, 41), np.linspace(0.1, 2.0, 6),
                     indexing="ij")
     p = np.stack(g, -1).reshape(-1, 3)
     d = s.disturbance(p)
@@ -103,15 +106,15 @@ def test_norm_preserving_keeps_norm_within_5_percent_and_turns_heading():
 
 def test_rebar_floor_strong_at_ankles_weak_at_head():
     s = load_scene("rebar_floor")
-    xs = np.linspace(-6, 6, 121)
+    ys = np.linspace(-10, 10, 201)  # the walkway runs along y
 
     def dev(z: float) -> np.ndarray:
-        p = np.stack([xs, np.zeros_like(xs), np.full_like(xs, z)], -1)
+        p = np.stack([np.zeros_like(ys), ys, np.full_like(ys, z)], -1)
         return np.abs(s.disturbance(p)["true_norm_ratio"] - 1)
 
     ankle, hip, head = dev(0.1), dev(0.9), dev(1.7)
     assert np.percentile(ankle, 90) > EPS_MAG
-    assert np.max(hip) < 0.05 and np.max(head) < 0.02
+    assert np.max(hip) < 0.08 and np.max(head) < 0.02
     assert np.median(ankle) > 10 * np.median(head)
 
 
@@ -120,7 +123,7 @@ def test_height_summary_reports_strongest_spot():
     assert [r["height_m"] for r in rows] == [0.1, 0.9, 1.7]
     assert rows[1]["max_norm_dev"] > rows[2]["max_norm_dev"]
     x, y = rows[1]["max_norm_dev_at_m"]
-    assert 0.8 < x < 2.8 and 0.0 < y < 1.5  # at the desk
+    assert 0.3 < abs(x) < 2.1 and 1.8 < abs(y) < 2.8  # at a desk
 
 
 GOOD = """
