@@ -187,3 +187,15 @@ def test_clips_command_lists_and_writes(tmp_path, capsys):
     assert back.name == "squat" and back.fps == 100.0
     np.testing.assert_allclose(np.abs(np.sum(back.joint_q * ref.joint_q, -1)), 1.0, atol=1e-9)
     np.testing.assert_allclose(back.trans, ref.trans, atol=1e-12)
+
+
+def test_leg_kinematics_matches_full_forward_kinematics():
+    from magshield.sim.clips._motion import leg_kinematics
+
+    sk = default_skeleton(1.62)
+    c = make_clip("jump", duration_s=4.0)
+    R, p = sk.forward_kinematics(c.joint_R, np.zeros((c.num_frames, 3)))
+    R2, p2 = leg_kinematics(sk, c.joint_R)
+    legs = [0, 1, 2, 4, 5, 7, 8, 10, 11]
+    np.testing.assert_allclose(R2[:, legs], R[:, legs], atol=1e-12)
+    np.testing.assert_allclose(p2[:, legs], p[:, legs], atol=1e-12)

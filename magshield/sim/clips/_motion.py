@@ -182,6 +182,28 @@ def sole_points_W(skeleton: Skeleton, joint_R_W: np.ndarray, joint_p_W: np.ndarr
     return np.stack(out, -3)
 
 
+_LEG_JOINTS = tuple(J[n] for n in ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee",
+                                     "left_ankle", "right_ankle", "left_foot", "right_foot"))
+
+
+def leg_kinematics(skeleton: Skeleton, R_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics of the pelvis and leg joints only (``trans`` = 0), for foot placement.
+
+    Same result as ``skeleton.forward_kinematics(R_local, 0)`` on those 9 joints (others are left
+    zero), at ~40 % of the cost. Shapes: (T, 24, 3, 3) and (T, 24, 3) W, m."""
+    T = R_local.shape[0]
+    off = skeleton.offsets
+    R_W = np.zeros((T, NUM_JOINTS, 3, 3))
+    p_W = np.zeros((T, NUM_JOINTS, 3))
+    R_W[:, 0] = R_local[:, 0]
+    p_W[:, 0] = off[0]
+    for j in _LEG_JOINTS[1:]:  # parents come first in SMPL order
+        par = skeleton.parents[j]
+        R_W[:, j] = R_W[:, par] @ R_local[:, j]
+        p_W[:, j] = p_W[:, par] + R_W[:, par] @ off[j]
+    return R_W, p_W
+
+
 def contact_weight(height_m: np.ndarray, scale_m: float) -> np.ndarray:
     """C2 contact weight of a point ``height_m`` above the lowest one: 1 on the floor, 0 from
     ``scale_m`` up (quintic smoothstep in between)."""
@@ -211,7 +233,7 @@ def ground_translation(
     ``extra_xy`` (T, 2) m adds a prescribed horizontal displacement (e.g. a jump's flight).
     """
     T = R_local.shape[0]
-    R_W, p_W = skeleton.forward_kinematics(R_local, np.zeros((T, 3)))
+    R_W, p_W = leg_kinematics(skeleton, R_local)
     P = sole_points_W(skeleton, R_W, p_W)  # (T, 2, 3, 3)
     z = P[..., 2]
     z_foot = z.min(-1)  # (T, 2)

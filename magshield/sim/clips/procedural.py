@@ -122,13 +122,19 @@ def keyframe_track(t: np.ndarray, times, values) -> np.ndarray:
 
 def keyframe_pose(t: np.ndarray,
                   keys: list[tuple[float, dict[str, float]]]) -> dict[str, np.ndarray]:
-    """Pose-parameter tracks from keyframes ``[(time_s, {param: deg}), ...]`` (sorted by time).
+    """Pose-parameter tracks from keyframes ``[(time_s, {param: deg}), ...]`` (sorted by time),
+    each a :func:`keyframe_track` (all tracks share one smoothstep basis: one matrix product).
 
     A parameter missing from a keyframe takes its STANDING value there (0 when not listed)."""
     names = sorted({k for _, p in keys for k in p})
-    times = [k[0] for k in keys]
-    return {n: keyframe_track(t, times, [p.get(n, STANDING.get(n, 0.0)) for _, p in keys])
-            for n in names}
+    times = np.array([k[0] for k in keys], dtype=float)
+    values = np.array([[p.get(n, STANDING.get(n, 0.0)) for n in names] for _, p in keys])
+    if times.size == 1 or not names:
+        return {n: np.full(t.shape, values[0, i]) for i, n in enumerate(names)}
+    span = np.maximum(np.diff(times), 1e-9)
+    basis = smoothstep((t[:, None] - times[:-1]) / span)  # (T, K-1)
+    tracks = values[0] + basis @ np.diff(values, axis=0)  # (T, P)
+    return {n: tracks[:, i] for i, n in enumerate(names)}
 
 
 def flat_feet(par: dict[str, np.ndarray], T: int) -> None:
