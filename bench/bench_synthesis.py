@@ -45,11 +45,39 @@ def _fallback_clip(duration_s: float, fps: float):
     return MotionClip("bench_walk", q, trans, fps)
 
 
+def _short_clips(n: int, rate_hz: float) -> None:
+    """Training-data regime: n random 20 s clips, each in a fresh random room, consumer sensor."""
+    if n <= 0:
+        return
+    try:
+        from magshield.sim.clips import random_clip
+        from magshield.sim.random_room import random_room
+    except ImportError as e:
+        print(f"short clips: skipped ({e})")
+        return
+    from magshield.sim.simulate import simulate
+
+    rng = np.random.default_rng(0)
+    clips = [random_clip(rng, 20.0) for _ in range(n)]
+    rooms = [random_room(i) for i in range(n)]
+    simulate(clips[0], scene=rooms[0], sensor="consumer", rate_hz=rate_hz)  # warm-up
+    s = time.perf_counter()
+    for i, (clip, room) in enumerate(zip(clips, rooms, strict=True)):
+        simulate(clip, scene=room, sensor="consumer", rate_hz=rate_hz, seed=i,
+                 perturb_placement=True)
+    t = time.perf_counter() - s
+    motion = sum(c.duration_s for c in clips)
+    print(f"short clips: {n} x 20 s, random rooms, consumer, perturbed placement: "
+          f"{1e3 * t / n:.0f} ms per clip, {motion / t:.0f}x real time "
+          f"(clip and room generation not counted)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--rate-hz", type=float, default=100.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--short", type=int, default=20, help="number of 20 s clips (0: skip)")
     args = ap.parse_args()
 
     import mujoco
@@ -104,6 +132,7 @@ def main() -> None:
     print(f"best of {args.repeats} unless noted, one thread:")
     for name, t in rows:
         print(f"  {name:<{width}}  {t:7.3f} s  {motion_s / t:8.0f}x real time")
+    _short_clips(args.short, args.rate_hz)
     t_best = rows[-3][1]
     for label, t in (("best", t_best), ("first call", t_cold)):
         verdict = "meets" if motion_s / t >= 500 else "MISSES"

@@ -126,3 +126,16 @@ def test_perturbed_placement_seeded_and_plausible():
 def test_placement_rejects_bad_shapes():
     with pytest.raises(ValueError, match="mount_rotvec"):
         ImuPlacement(mount_rotvec=np.zeros((5, 3)))
+
+
+def test_placement_round_trips_and_model_exports_xml(humanoid, tmp_path):
+    a = ImuPlacement.perturbed(3)
+    b = ImuPlacement.from_dict(a.to_dict())
+    np.testing.assert_array_equal(a.mount_rotvec, b.mount_rotvec)
+    np.testing.assert_array_equal(a.shift_around_m, b.shift_around_m)
+    with pytest.raises(ValueError, match="shift_sideways"):
+        ImuPlacement.from_dict({"shift_sideways": [0] * 6})
+    xml = humanoid.to_xml()
+    assert 'name="left_elbow"' in xml and 'name="imu_larm"' in xml
+    m2 = mujoco.MjModel.from_xml_string(xml)
+    assert m2.nbody == humanoid.model.nbody and m2.nsensor == humanoid.model.nsensor

@@ -109,10 +109,19 @@ class ImuPlacement:
 
     def to_dict(self) -> dict:
         return {
-            "shift_along_m": self.shift_along_m.round(9).tolist(),
-            "shift_around_m": self.shift_around_m.round(9).tolist(),
-            "mount_rotvec": self.mount_rotvec.round(9).tolist(),
+            "shift_along_m": self.shift_along_m.tolist(),
+            "shift_around_m": self.shift_around_m.tolist(),
+            "mount_rotvec": self.mount_rotvec.tolist(),
         }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ImuPlacement:
+        """Inverse of :meth:`to_dict` (missing keys: nominal); unknown keys raise ValueError."""
+        known = {"shift_along_m", "shift_around_m", "mount_rotvec"}
+        bad = set(d) - known - {"perturbed"}
+        if bad:
+            raise ValueError(f"ImuPlacement: unknown key(s) {sorted(bad)}; known: {sorted(known)}")
+        return cls(**{k: np.asarray(d[k], dtype=float) for k in known if k in d})
 
     def resolve(self, skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
         """Site positions and mountings on ``skeleton``.
@@ -169,6 +178,13 @@ class Humanoid:
     sensor_adr: dict[str, np.ndarray]
     free_qpos_adr: int = 0
     ball_qpos_adr: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    spec: mujoco.MjSpec | None = None
+
+    def to_xml(self) -> str:
+        """The model as MJCF text (open it in MuJoCo's viewer: ``python -m mujoco.viewer``)."""
+        if self.spec is None:
+            raise ValueError("this Humanoid was built without its MjSpec")
+        return self.spec.to_xml()
 
     def qpos_from_clip(self, joint_q: np.ndarray, trans: np.ndarray) -> np.ndarray:
         """Clip frames -> MuJoCo ``qpos`` (T, nq).
@@ -271,5 +287,5 @@ def build_humanoid(skeleton: Skeleton | None = None,
     return Humanoid(
         model=model, skeleton=skeleton, placement=placement, site_ids=site_ids,
         body_ids=body_ids, R_SB=R_SB, p_B=p_B, calib_R_SB=calib_R_SB, calib_p_B=calib_p_B,
-        sensor_adr=sensor_adr, free_qpos_adr=free_adr, ball_qpos_adr=ball_adr,
+        sensor_adr=sensor_adr, free_qpos_adr=free_adr, ball_qpos_adr=ball_adr, spec=spec,
     )
