@@ -91,15 +91,16 @@ def random_clip(rng: np.random.Generator, duration_s: float = 20.0,
 
     For training-data synthesis: varied motion types (walking-heavy, see ``_RANDOM_WEIGHTS``),
     speeds, turn sizes and rates, amplitudes, and headings. Deterministic given ``rng``'s state.
-    ``meta['random_params']`` records the draw.
+    ``meta['random_params']`` records the draw. The stature stays the default skeleton's
+    (feet are planted for the skeleton ``simulate`` uses by default); for other body sizes build
+    with ``make_clip(..., height_m=h)`` and simulate with ``skeleton=default_skeleton(h)``.
     """
     names = list(_RANDOM_WEIGHTS)
     w = np.array([_RANDOM_WEIGHTS[n] for n in names])
     name = names[int(rng.choice(len(names), p=w / w.sum()))]
     p: dict[str, Any] = {"heading_deg": float(rng.uniform(0.0, 360.0)),
                          "still_s": float(rng.uniform(0.5, 1.5)),
-                         "ramp_s": float(rng.uniform(0.7, 1.5)),
-                         "height_m": float(rng.uniform(1.55, 1.95))}
+                         "ramp_s": float(rng.uniform(0.7, 1.5))}
     u = rng.uniform
     if name == "walk_straight":
         p |= {"speed_mps": u(0.7, 1.7), "arm_swing_deg": u(5, 30)}

@@ -294,7 +294,9 @@ class ClipParams:
     heading_deg: float = 0.0  #: initial heading psi, deg (0 faces W's -y; see module docstring)
     still_s: float = 1.0  #: still time at the start and the end, s
     ramp_s: float = 1.0  #: C2 ramp from rest into the motion (and back), s
-    height_m: float = 1.75  #: stature of the skeleton the feet are planted with, m
+    #: stature of the default skeleton the feet are planted for, m (simulate with the same one:
+    #: ``skeleton=default_skeleton(height_m)``; 1.75 is what ``simulate`` uses by default)
+    height_m: float = 1.75
     centre_xy: tuple[float, float] = (0.0, 0.0)  #: the path's bounding box is centred here, m
 
 
@@ -434,7 +436,8 @@ def _finish(name: str, fr: _Frame, par: dict[str, np.ndarray], psi: np.ndarray, 
     R = quat_to_matrix(Q)
     trans = ground_translation(fr.skeleton, R, fr.fps, air_m=air_m, extra_xy=extra_xy)
     trans = centre_path(trans, fr.p.centre_xy)
-    meta = {"params": _params_dict(fr.p), "seed": int(seed), "heading_convention":
+    meta = {"params": _params_dict(fr.p), "seed": int(seed), "skeleton_height_m": fr.p.height_m,
+            "heading_convention":
             "root = rot_z(psi) @ R_x(90 deg); heading psi faces (sin psi, -cos psi, 0) in W"}
     if info:
         meta.update(info)
