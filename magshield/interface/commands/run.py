@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="JSON text, or a .json / .toml file, with the method's parameters")
     parser.add_argument("--pose-source", choices=("imu", "truth"), default="imu",
                         help="where the pose-aware detector gets positions (truth = oracle)")
+    parser.add_argument("--rrd", default=None, metavar="PATH",
+                        help="also write a rerun recording (.rrd) of the run (magshield view PATH)")
 
 
 def load_params(text: str | None) -> dict | None:
@@ -91,4 +93,8 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{n} {u:.2f}" for n, u in zip(IMU_NAMES, used, strict=True)))
     if valid is not None and not np.all(valid):
         print(f"skipped samples (non-finite): {int(np.size(valid) - np.sum(valid))}")
+    if args.rrd:
+        from magshield.interface.rerun_log import log_recording
+
+        print(f"rerun recording: {log_recording(rec, args.rrd, {args.method: readings})}")
     return 0
