@@ -83,3 +83,44 @@ def test_frame_mismatch_is_refused(tmp_path):
     rec, rd, *_ = tiny_scenario()
     with pytest.raises(ValueError, match="frames"):
         log_recording(rec.slice(0, 5), tmp_path / "x.rrd", readings={"eskf": rd})
+
+
+def test_scene_sources_and_field_grid(tmp_path):
+    from magshield.sim.fields import CuboidSource
+    from magshield.sim.scenes import Scene
+
+    rec, rd, *_ = tiny_scenario()
+    rec.truth["true_p_W"] = np.zeros((10, 6, 3)) + [0.0, 0.0, 1.0]
+    magnet = CuboidSource(label="test block", position_m=(0.6, 0.0, 1.0),
+                          dimension_m=(0.04, 0.04, 0.02), polarization_T=(0.0, 0.0, 1.2))
+    scene = Scene(name="one_magnet", room_size_m=(4.0, 4.0, 3.0), sources=(magnet,))
+    path = tmp_path / "scene.rrd"
+    log_recording(rec, path, readings={"eskf": rd}, scene=scene)
+    cols = read_columns(path)
+    box = cols["/world/room/sources/test_block"]
+    np.testing.assert_allclose(np.array(box["Boxes3D:half_sizes"]).reshape(-1), [0.02, 0.02, 0.01])
+    np.testing.assert_allclose(np.array(box["Boxes3D:centers"]).reshape(-1), [0.6, 0, 1.0],
+                               atol=1e-6)
+    room = np.array(cols["/world/room"]["Boxes3D:half_sizes"]).reshape(-1)
+    np.testing.assert_allclose(room, [2.0, 2.0, 1.5])
+    origins = np.array(cols["/world/room/field"]["Arrows3D:origins"]).reshape(-1, 3)
+    vectors = np.array(cols["/world/room/field"]["Arrows3D:vectors"]).reshape(-1, 3)
+    assert len(origins) > 20
+    # the longest disturbance arrow sits at the grid point nearest the magnet
+    d = np.linalg.norm(origins - [0.6, 0.0, 1.0], axis=1)
+    assert np.argmax(np.linalg.norm(vectors, axis=1)) == np.argmin(d)
+
+
+def test_view_summary_and_no_display(logged, capsys, monkeypatch):
+    from magshield.interface.cli import main
+
+    _, _, _, path = logged
+    assert main(["view", str(path), "--summary"]) == 0
+    out = capsys.readouterr().out
+    assert "/plots/larm/heading_error/eskf" in out and "rows" in out
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    assert main(["view", str(path)]) == 1
+    assert "--web" in capsys.readouterr().err
+    assert main(["view", str(path.with_suffix(".npz"))]) == 2
