@@ -46,6 +46,8 @@ from ..rotations import rot_z
 
 MANIFEST_SCHEMA = "magshield.synth_manifest/1"
 MANIFEST_NAME = "manifest.json"
+#: Rooms redrawn per sequence when a sensor would pass through a magnet, before giving up.
+_MAX_ROOM_TRIES = 20
 
 
 class SynthError(ValueError):
@@ -175,6 +177,7 @@ def apply_yaw_walk(readings: Readings, walk: np.ndarray) -> Readings:
 def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dict, dict]:
     """One sequence -> (arrays: features, labels, mag_used, true_disturbed; metadata)."""
     from ..method.pipeline import run_method
+    from .fields import FieldError
     from .random_room import random_room
     from .scenes import load_scene
     from .simulate import simulate
@@ -182,16 +185,27 @@ def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dic
     clip, clip_key, clip_meta = _draw_clip(cfg, rng)
     room_seed = int(rng.integers(2**31))
     clean = cfg.variant == "naive" or rng.random() < cfg.clean_fraction
-    if clean:
-        scene = load_scene("clean")
-    else:
-        # Sources keep clear of the actual path (random_room's advice for synthesis).
-        scene = random_room(room_seed, cfg.room or None, walk_path_W=clip.trans)
     sensor = str(cfg.sensors[int(rng.integers(len(cfg.sensors)))])
     perturb = bool(rng.random() < cfg.perturb_placement)
     sim_seed = int(rng.integers(2**31))
-    rec = simulate(clip, scene=scene, sensor=sensor, rate_hz=cfg.rate_hz, seed=sim_seed,
-                   perturb_placement=perturb)
+    room_tries = 0
+    while True:
+        if clean:
+            scene = load_scene("clean")
+        else:
+            # Sources keep clear of the actual path (random_room's advice for synthesis).
+            scene = random_room(room_seed, cfg.room or None, walk_path_W=clip.trans)
+        try:
+            rec = simulate(clip, scene=scene, sensor=sensor, rate_hz=cfg.rate_hz, seed=sim_seed,
+                           perturb_placement=perturb)
+            break
+        except FieldError:
+            # A limb swung into a magnet (the path clearance holds for the pelvis, not the
+            # hands): draw another room from this sequence's own stream, so it stays seeded.
+            room_tries += 1
+            if clean or room_tries >= _MAX_ROOM_TRIES:
+                raise
+            room_seed = int(rng.integers(2**31))
     readings = run_method(rec.raw(), cfg.method, params=cfg.method_params or None)
     walk_seed = None
     if cfg.variant == "naive":
@@ -213,7 +227,8 @@ def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dic
     meta = {
         "clip": clip.name, "clip_key": clip_key, **clip_meta, "scene": scene.name,
         "room_seed": None if clean else room_seed, "sensor": sensor, "perturb_placement": perturb,
-        "sim_seed": sim_seed, "walk_seed": walk_seed, "frames": int(feats.shape[0]),
+        "sim_seed": sim_seed, "walk_seed": walk_seed, "room_redraws": room_tries,
+        "frames": int(feats.shape[0]),
         "method": cfg.method,
     }
     return arrays, meta
@@ -317,6 +332,7 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
     if log and entries:
         log(f"resuming: {len(entries)} shard(s) already done, {len(todo)} to make")
     bar = progress(total=len(todo), desc="synth shards", unit="shard", enabled=show_progress)
+    failed: list[tuple[int, BaseException]] = []
     try:
         if workers <= 1:
             for i in todo:
@@ -328,9 +344,13 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
         else:
             ctx = get_context("spawn")
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futs = [pool.submit(make_shard, cfg, i, str(out_dir)) for i in todo]
+                futs = {pool.submit(make_shard, cfg, i, str(out_dir)): i for i in todo}
                 for fut in as_completed(futs):
-                    e = fut.result()
+                    try:
+                        e = fut.result()
+                    except Exception as exc:  # keep the others; report after the manifest
+                        failed.append((futs[fut], exc))
+                        continue
                     entries[e["index"]] = e
                     _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0, False)
                     bar.update(1)
@@ -338,6 +358,13 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
                         log(json.dumps(e))
     finally:
         bar.close()
+    if failed:
+        _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0, complete=False)
+        i, exc = failed[0]
+        raise SynthError(
+            f"{len(failed)} shard(s) failed, first shard {i} ({shard_path(out_dir, i)}): "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
     _write_manifest(out_dir, cfg, entries, time.perf_counter() - t0,
                     complete=len(entries) == cfg.num_shards)
     return json.loads(mpath.read_text())
