@@ -146,3 +146,32 @@ def test_parallel_workers_give_the_same_rows(tmp_path):
     ser = run_suite(suite, tmp_path / "ser", workers=1)
     assert par.stats["simulated"] == 2 and not par.errors
     assert [r["heading_rmse_deg"] for r in par.rows] == [r["heading_rmse_deg"] for r in ser.rows]
+
+
+def test_bench_command_writes_report_and_rrds(tmp_path, capsys):
+    from magshield.interface.cli import main
+    from magshield.sim.clips import DEFAULT_CLIP
+
+    suite = tmp_path / "mini.toml"
+    suite.write_text(f'''name = "mini"
+methods = ["madgwick", "vqf"]
+[defaults]
+duration_s = 2.5
+sensor = "ideal"
+clip_params = {{ still_s = 0.5, ramp_s = 0.5 }}
+[grid]
+scenes = ["office"]
+clips = ["{DEFAULT_CLIP}"]
+''')
+    out = tmp_path / "out"
+    assert main(["bench", str(suite), "--out", str(out), "--workers", "1", "--rrd",
+                 str(out / "rrd")]) == 0
+    text = capsys.readouterr().out
+    assert "simulated 1, method runs 2" in text and "madgwick" in text
+    md = (out / "report.md").read_text()
+    assert "# Suite `mini`" in md and "Disturbed time (truth)" in md
+    rrds = list((out / "rrd").glob("*.rrd"))
+    assert len(rrds) == 1
+    assert main(["bench", str(suite), "--list"]) == 0
+    assert "office__" in capsys.readouterr().out
+    assert main(["bench", "no_such_suite"]) == 2

@@ -245,6 +245,9 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
                   + (f", transforms: {tf}" if tf else ""), ""]
         okr = [r for r in srows if r["status"] == "ok"]
         if okr:
+            frac = [f"{imu} {100 * okr[0].get(f'{imu}.disturbed_fraction', np.nan):.0f} %"
+                    for imu in IMU_NAMES]
+            lines += ["Disturbed time (truth): " + ", ".join(frac) + ".", ""]
             lines += [format_table(okr, short, ["method", *[COLUMNS[c] for c in short[1:]]]), ""]
             per_imu = [{"method": r["method"],
                         **{imu: r.get(f"{imu}.heading_rmse_deg") for imu in IMU_NAMES}}
