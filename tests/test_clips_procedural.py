@@ -60,7 +60,9 @@ def test_feet_touch_and_never_pierce_the_floor(clips):
         soles, _ = _soles(c)
         z_low = soles[..., 2].reshape(c.num_frames, -1).min(-1)
         assert z_low.min() > -0.01, f"{name}: a foot goes {-z_low.min() * 100:.1f} cm below z = 0"
-        assert np.median(z_low) < 0.01, f"{name}: feet hover {np.median(z_low) * 100:.1f} cm"
+        # a foot is on the floor most of the time (jog and jump fly part of the time)
+        q = 25 if name in ("jog", "jump") else 50
+        assert np.percentile(z_low, q) < 0.01, f"{name}: feet hover {np.median(z_low) * 100:.1f} cm"
     # flight: the jump clip leaves the floor by several cm
     z_jump = _soles(clips["jump"])[0][..., 2].reshape(clips["jump"].num_frames, -1).min(-1)
     assert z_jump.max() > 0.05

@@ -218,6 +218,7 @@ def ground_translation(
     air_m: np.ndarray | None = None,
     extra_xy: np.ndarray | None = None,
     smooth_s: float = 0.04,
+    smooth_xy_s: float | None = None,
 ) -> np.ndarray:
     """SMPL ``trans`` (T, 3) W m planting the feet: stance feet do not slide, lowest sole on z = 0.
 
@@ -231,6 +232,8 @@ def ground_translation(
     smoothed with the same Gaussian (switching contact points leaves kinks), then lifted by a
     smooth envelope wherever smoothing had pushed a sole below the floor.
     ``extra_xy`` (T, 2) m adds a prescribed horizontal displacement (e.g. a jump's flight).
+    ``smooth_xy_s`` (s, default ``smooth_s``) smooths the horizontal velocity separately: a
+    running gait hands over between feet with larger velocity mismatches.
     """
     T = R_local.shape[0]
     R_W, p_W = leg_kinematics(skeleton, R_local)
@@ -247,8 +250,10 @@ def ground_translation(
     step = -np.sum(W_mid[..., None] * dP, axis=(1, 2))  # (T-1, 2)
     zr = -z.reshape(T, -1).min(-1)
     sigma = smooth_s * fps
+    sigma_xy = (smooth_s if smooth_xy_s is None else smooth_xy_s) * fps
+    if sigma_xy > 0.3:
+        step = gaussian_filter1d(step, sigma_xy, axis=0, mode="nearest")
     if sigma > 0.3:
-        step = gaussian_filter1d(step, sigma, axis=0, mode="nearest")
         zs = gaussian_filter1d(zr, sigma, mode="nearest")
         deficit = np.clip(zr - zs, 0.0, None)  # where the smoothed root would sink a sole
         size = int(6 * sigma) | 1

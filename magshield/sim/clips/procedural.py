@@ -430,11 +430,13 @@ class _Frame:
 
 def _finish(name: str, fr: _Frame, par: dict[str, np.ndarray], psi: np.ndarray, *,
             air_m: np.ndarray | None = None, extra_xy: np.ndarray | None = None,
+            smooth_xy_s: float | None = None,
             seed: int = 0, info: dict | None = None) -> MotionClip:
     Q, q_pel = body_pose(par, fr.T)
     Q[:, 0] = root_quat(psi, q_pel)
     R = quat_to_matrix(Q)
-    trans = ground_translation(fr.skeleton, R, fr.fps, air_m=air_m, extra_xy=extra_xy)
+    trans = ground_translation(fr.skeleton, R, fr.fps, air_m=air_m, extra_xy=extra_xy,
+                               smooth_xy_s=smooth_xy_s)
     trans = centre_path(trans, fr.p.centre_xy)
     meta = {"params": _params_dict(fr.p), "seed": int(seed), "skeleton_height_m": fr.p.height_m,
             "heading_convention":
@@ -497,9 +499,12 @@ def build_jog(fr: _Frame, p: JogParams, seed: int) -> MotionClip:
     jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
     phase = fr.rng.uniform() + f * fr.t
     par = gait_params(phase, fr.act, JOG, scale, jit)
-    # flight twice per stride, between the toe-off of one foot and the strike of the other
-    air = p.flight_m * fr.act * (bump(phase, 0.44, 25.0) + bump(phase, 0.94, 25.0))
-    return _finish("jog", fr, par, psi, air_m=air, seed=seed,
+    # flight twice per stride, between the toe-off of one foot and the strike of the other.
+    # The horizontal velocity is smoothed over 80 ms (walking: 40 ms): running feet land with a
+    # larger velocity mismatch, and pelvis fore-aft accelerations stay near measured running
+    # values (~6 m/s^2 median) at the price of up to ~8 cm stance-foot slip.
+    air = p.flight_m * fr.act * (bump(phase, 0.44, 6.0) + bump(phase, 0.94, 6.0))
+    return _finish("jog", fr, par, psi, air_m=air, seed=seed, smooth_xy_s=0.08,
                    info={"speed_mps": p.speed_mps, "stride_hz": f, "stride_scale": scale})
 
 
