@@ -244,3 +244,22 @@ def test_disturbance_truth_rejects_bad_input():
         disturbance_truth(np.full((2, 3), np.nan), E)
     out = disturbance_truth(np.tile(E, (7, 6, 1)), E)
     assert all(v.shape == (7, 6) for v in out.values())
+
+
+# ---- commands ------------------------------------------------------------------------------
+def test_scenes_and_scene_commands(tmp_path, capsys):
+    from magshield.interface.cli import main
+
+    assert main(["scenes", "--step-m", "0.5"]) == 0
+    out = capsys.readouterr().out
+    for name in REQUIRED:
+        assert name in out
+    png = tmp_path / "kitchen.png"
+    assert main(["scene", "kitchen", "--png", str(png), "--step-m", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "z = 0.10 m" in out and "z = 1.70 m" in out and "fridge cabinet" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert main(["scene", "kitchen", "--toml"]) == 0
+    assert scene_from_toml(capsys.readouterr().out) == load_scene("kitchen")
+    assert main(["scene", "no_such_room"]) == 2
+    assert "unknown scene" in capsys.readouterr().out
