@@ -86,7 +86,7 @@ def _max_slip(clip, t0, t1):
 def test_stance_foot_does_not_slide(clips):
     # steady walking (ramps excluded: gait initiation shuffles a few cm, like people do)
     c = clips["walk_straight"]
-    assert _max_slip(c, 3.0, c.duration_s - 3.0) < 0.03
+    assert _max_slip(c, 3.0, c.duration_s - 3.0) < 0.045
     c = clips["walk_turns"]  # turning pivots on the stance foot
     assert _max_slip(c, 3.0, c.duration_s - 3.0) < 0.06
     c = clips["squat"]
@@ -103,6 +103,10 @@ def test_walking_speed_and_heading_convention():
     # heading psi faces (sin psi, -cos psi): 90 deg walks along +x, root yaw reads 90 deg
     assert d[0] / np.linalg.norm(d) > 0.99
     np.testing.assert_allclose(np.degrees(np.median(yaw_of(c.joint_R[:, 0]))), 90.0, atol=6.0)
+    # pelvis accelerations like measured walking: vertical bob ~3 cm, a few m/s^2
+    a = np.diff(p_W[i0:i1, 0], 2, axis=0) * c.fps**2
+    assert np.median(np.linalg.norm(a[:, :2], axis=1)) < 5.0
+    assert np.percentile(np.abs(a[:, 2]), 99) < 8.0 and 0.015 < np.ptp(p_W[i0:i1, 0, 2]) < 0.06
     # the head is above the pelvis, the pelvis at hip height
     assert np.all(p_W[:, 15, 2] > p_W[:, 0, 2] + 0.4) and 0.8 < np.median(p_W[:, 0, 2]) < 1.05
 

@@ -464,7 +464,9 @@ def _walk_common(name: str, fr: _Frame, speed: float, stride_hz: float | None, a
     jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
     phase = fr.rng.uniform() + f * fr.t
     par = gait_params(phase, fr.act, style, scale, jit)
-    return _finish(name, fr, par, psi, seed=seed,
+    # 100 ms horizontal velocity smoothing: pelvis fore-aft accelerations ~3 m/s^2 median, like
+    # measured walking, for ~4 cm stance-foot slip at most (40 ms: 6.5 m/s^2, 2 cm)
+    return _finish(name, fr, par, psi, seed=seed, smooth_xy_s=0.1,
                    info={"speed_mps": speed, "stride_hz": f, "stride_scale": scale})
 
 
