@@ -221,3 +221,18 @@ def test_captured_bvh_clip_is_smoothed_by_default():
     assert np.linalg.norm(raw.acc_S, axis=-1).max() > 1.5 * peak
     # still physical: the truth is the smoothed motion the sensors saw
     np.testing.assert_allclose(np.linalg.norm(rec.mag_S, axis=-1), 1.0, atol=1e-9)
+
+
+def test_upsampled_clip_has_no_resampling_spikes():
+    """A 50 Hz clip simulated at 100 Hz reads like the same motion generated at 100 Hz (the C2
+    rotation spline; slerp would put impulses into the accelerometer at every 50 Hz frame)."""
+    clips = pytest.importorskip("magshield.sim.clips", reason="H2's clips package not landed")
+    c50 = clips.make_clip("walk_turns", duration_s=6.0, fps=50.0)
+    c100 = clips.make_clip("walk_turns", duration_s=6.0, fps=100.0)
+    r50 = simulate(c50, rate_hz=100.0, scene=UniformEarthScene())
+    r100 = simulate(c100, rate_hz=100.0, scene=UniformEarthScene())
+    peak50 = np.linalg.norm(r50.acc_S, axis=-1).max()
+    peak100 = np.linalg.norm(r100.acc_S, axis=-1).max()
+    assert peak50 == pytest.approx(peak100, rel=0.05)
+    step50 = np.abs(np.diff(r50.gyr_S, axis=0)).max()
+    assert step50 < 1.2 * np.abs(np.diff(r100.gyr_S, axis=0)).max()

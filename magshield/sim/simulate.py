@@ -6,13 +6,14 @@ Example::
     rec = simulate("walk_turns", scene="office", sensor="consumer", seed=3)
     rec.save("rec.npz")
 
-Steps: load the clip (H2's :func:`magshield.sim.clips.load_clip` for a name or path), resample it
-to ``rate_hz`` (:func:`magshield.sim.clips.resample_clip`), build the humanoid (optionally from
-the user's SMPL files and with a seeded perturbed IMU placement), play it kinematically through
-MuJoCo (:func:`magshield.sim.playback.play`), evaluate the scene's field once over all T x 6
-sensor positions, form the ideal magnetometer ``m_S = R_WS^T B_W(p_W) / |B_earth|``, apply the
-sensor error model, and label the disturbance truth (H3's
-:func:`magshield.sim.disturbance.disturbance_truth`).
+Steps: load the clip (H2's :func:`magshield.sim.clips.load_clip` for a name or path; built-in
+clips are generated at ``rate_hz``), resample files to ``rate_hz``
+(:func:`magshield.sim.clips.resample_clip` with the C2 rotation spline), build the humanoid
+(optionally from the user's SMPL files and with a seeded perturbed IMU placement), play it
+kinematically through MuJoCo (:func:`magshield.sim.playback.play`), evaluate the scene's field
+once over all T x 6 sensor positions, form the ideal magnetometer
+``m_S = R_WS^T B_W(p_W) / |B_earth|``, apply the sensor error model, and label the disturbance
+truth (H3's :func:`magshield.sim.disturbance.disturbance_truth`).
 
 Randomness: ``seed`` seeds the clip (for built-in names), the placement perturbation and the
 sensor errors through independent child streams of ``numpy.random.SeedSequence(seed)``; the same
@@ -87,20 +88,23 @@ def _resolve_scene(scene: Any) -> Any:
     return load_scene("clean" if scene is None else scene)
 
 
-def _resolve_clip(clip: MotionClip | str, seed: int) -> MotionClip:
+def _resolve_clip(clip: MotionClip | str, seed: int, rate_hz: float) -> MotionClip:
     if isinstance(clip, MotionClip):
         return clip
     from .clips import load_clip  # H2's loader: built-in name | AMASS .npz | .bvh
 
-    return load_clip(str(clip), seed=seed)
+    # built-in clips are generated at the sensor rate (files keep their own and are resampled)
+    return load_clip(str(clip), seed=seed, fps=rate_hz)
 
 
 def _resample(clip: MotionClip, rate_hz: float) -> MotionClip:
+    """Resample with a C2 rotation spline: slerp's piecewise-constant angular velocity would put
+    impulses into the accelerometer and steps into the gyro at every original frame."""
     if abs(clip.fps - rate_hz) <= 1e-9 * rate_hz:
         return clip
     from .clips import resample_clip
 
-    return resample_clip(clip, rate_hz)
+    return resample_clip(clip, rate_hz, rotation="spline")
 
 
 def _earth_meta(scene: Any, earth_field_W: np.ndarray) -> dict:
@@ -146,7 +150,7 @@ def simulate(
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
     seed = int(seed)
     s_place, s_sensor = np.random.SeedSequence(seed).spawn(2)
-    clip = _resolve_clip(clip, seed)
+    clip = _resolve_clip(clip, seed, rate_hz)
     if smooth_s is None:
         smooth_s = 0.0 if clip.source == "procedural" else CAPTURED_SMOOTH_S
     if not (smooth_s >= 0 and math.isfinite(smooth_s)):
