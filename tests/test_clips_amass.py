@@ -44,6 +44,18 @@ def test_smplx_frame_rate_key_and_bytes_gender(tmp_path):
     assert clip.fps == 120.0 and clip.gender == "male" and clip.betas.shape == (16,)
 
 
+def test_split_root_orient_pose_body_files(tmp_path):
+    rng = np.random.default_rng(3)
+    ro, pb = 0.2 * rng.standard_normal((T, 3)), 0.2 * rng.standard_normal((T, 63))
+    path = tmp_path / "stageii.npz"
+    _amass(path, poses=None, root_orient=ro, pose_body=pb, mocap_framerate=None,
+           mocap_frame_rate=np.array(30.0))
+    clip = read_amass(path)
+    assert clip.fps == 30.0 and clip.meta["layout"] == "smplx"
+    np.testing.assert_allclose(quat_to_matrix(clip.joint_q[:, :22]),
+                               exp_so3(np.concatenate([ro, pb], 1).reshape(T, 22, 3)), atol=1e-12)
+
+
 def test_known_rotation_is_a_knee_flexion(tmp_path):
     poses = np.zeros((T, 156))
     poses[:, 4 * 3] = np.deg2rad(40.0)  # left knee, about its x axis

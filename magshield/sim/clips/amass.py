@@ -8,7 +8,9 @@ releases, ``mocap_frame_rate`` in SMPL-X ones). ``poses`` layouts:
 * SMPL+H, 156 values = 22 body + 30 finger joints; SMPL-X, 165 values = 22 body + jaw + 2 eyes +
   30 finger joints: the 22 body joints are ``poses[:, :66]``; indices 22 and 23 of those layouts
   are finger joints, not SMPL's hand joints, so our joints 22 / 23 (left_hand, right_hand) are set
-  to identity (a flat hand).
+  to identity (a flat hand);
+* files without ``poses`` but with ``root_orient`` (T, 3) and ``pose_body`` (T, 63) (SMPL-X
+  stage-II style) are read as the 22 body joints.
 
 :func:`write_amass` writes the SMPL+H layout (156 values, finger joints zero) plus an extra key
 ``magshield_hand_pose`` (T, 6) carrying joints 22 / 23, which :func:`read_amass` restores, so a
@@ -50,6 +52,14 @@ def read_amass(path: str | Path) -> MotionClip:
     path = Path(path)
     z = load_npz(path, ClipError)
     where = str(path)
+    if "poses" not in z and "root_orient" in z and "pose_body" in z:
+        # SMPL-X "stage II" style files split the pose: root_orient (T, 3) + pose_body (T, 63)
+        try:
+            ro, pb = (np.asarray(z[k], dtype=float) for k in ("root_orient", "pose_body"))
+            z["poses"] = np.concatenate([ro, pb, np.zeros((ro.shape[0], 165 - 66))], axis=1)
+        except (ValueError, TypeError, IndexError) as e:
+            raise ClipError(f"{where}: keys 'root_orient' (T, 3) / 'pose_body' (T, 63) do not "
+                            f"combine ({e})") from None
     if "poses" not in z:
         raise ClipError(f"{where}: missing key 'poses' (keys: {sorted(z)})")
     if "trans" not in z:
