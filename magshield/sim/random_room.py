@@ -23,7 +23,7 @@ volume gives that moment (``V = |m| mu0 / J``), the rest point dipoles (steel ob
 How disturbed the defaults are (40 rooms, 3000 IMU-like samples each at 0.1 - 1.75 m height;
 ``python bench/bench_fields.py`` prints these figures): with ``walk_path_W`` (a 15 m path,
 samples within 0.3 m of it) the median room has about 45 % of samples more than 5 % off in norm
-and 20 % beyond the paper's 15 % (10th - 90th percentile of rooms: 6 - 33 %): disturbed often,
+and 20 % beyond the paper's 15 % (10th - 90th percentile of rooms: 7 - 32 %): disturbed often,
 not everywhere, some rooms mild, some severe. Without a path (samples in the 3 m walk disc,
 sources only beside it or in floor / ceiling) it is milder: about 18 % and 4 %. Pass the path
 for training-data synthesis (``walk_path_W=clip.trans``).
