@@ -332,8 +332,8 @@ def blueprint(methods: list[str], has_corrector: bool = False) -> rrb.Blueprint:
             rrb.TimeSeriesView(origin=f"plots/{imu}/heading_error",
                                name=f"{imu} heading error (deg)"),
             rrb.TimeSeriesView(origin=f"plots/{imu}", name=f"{imu} |m|, truth, flags",
-                               contents=[f"plots/{imu}/mag_norm", f"plots/{imu}/true_disturbed",
-                                         f"plots/{imu}/detector_flag/**"]),
+                               contents=["$origin/mag_norm", "$origin/true_disturbed",
+                                         "$origin/detector_flag/**"]),
         ]
         if has_corrector and imu != "root":
             views.append(rrb.TimeSeriesView(origin=f"plots/{imu}/yaw_correction",
