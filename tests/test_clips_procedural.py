@@ -107,6 +107,11 @@ def test_walking_speed_and_heading_convention():
     a = np.diff(p_W[i0:i1, 0], 2, axis=0) * c.fps**2
     assert np.median(np.linalg.norm(a[:, :2], axis=1)) < 5.0
     assert np.percentile(np.abs(a[:, 2]), 99) < 8.0 and 0.015 < np.ptp(p_W[i0:i1, 0, 2]) < 0.06
+    # walking backwards: same heading, the pelvis moves the other way, feet still planted
+    back = make_clip("walk_straight", speed_mps=1.0, heading_deg=90.0, duration_s=10.0,
+                     backward=True)
+    _, pb = SK.forward_kinematics(back.joint_R, back.trans)
+    assert pb[-200, 0, 0] - pb[200, 0, 0] < -3.0 and _max_slip(back, 3.0, 7.0) < 0.045
     # the head is above the pelvis, the pelvis at hip height
     assert np.all(p_W[:, 15, 2] > p_W[:, 0, 2] + 0.4) and 0.8 < np.median(p_W[:, 0, 2]) < 1.05
 

@@ -103,7 +103,7 @@ def random_clip(rng: np.random.Generator, duration_s: float = 20.0,
                          "ramp_s": float(rng.uniform(0.7, 1.5))}
     u = rng.uniform
     if name == "walk_straight":
-        p |= {"speed_mps": u(0.7, 1.7), "arm_swing_deg": u(5, 30)}
+        p |= {"speed_mps": u(0.7, 1.7), "arm_swing_deg": u(5, 30), "backward": bool(u() < 0.25)}
     elif name == "walk_turns":
         n = int(rng.integers(4, 9))
         p |= {"speed_mps": u(0.7, 1.6), "turn_deg": u(45, 150), "turn_s": u(1.0, 2.5),

@@ -305,6 +305,7 @@ class WalkStraightParams(ClipParams):
     speed_mps: float = 1.25
     stride_hz: float | None = None  #: None: from the speed (walking_stride_hz)
     arm_swing_deg: float = 16.0
+    backward: bool = False  #: walk backwards (the gait cycle runs in reverse)
 
 
 @dataclass
@@ -456,13 +457,14 @@ def _params_dict(p: ClipParams) -> dict:
 
 
 def _walk_common(name: str, fr: _Frame, speed: float, stride_hz: float | None, arm_swing: float,
-                 psi: np.ndarray, seed: int, style: GaitStyle = WALK) -> MotionClip:
+                 psi: np.ndarray, seed: int, style: GaitStyle = WALK,
+                 backward: bool = False) -> MotionClip:
     f = walking_stride_hz(speed) if stride_hz is None else stride_hz
     f *= 1.0 + 0.03 * fr.rng.standard_normal()
     style = GaitStyle(**{**style.__dict__, "arm_amp": arm_swing})
     scale = calibrate_stride(style, f, speed, fr.skeleton)
     jit = 1.0 + 0.05 * fr.rng.standard_normal(6)
-    phase = fr.rng.uniform() + f * fr.t
+    phase = fr.rng.uniform() + (-f if backward else f) * fr.t
     par = gait_params(phase, fr.act, style, scale, jit)
     # 100 ms horizontal velocity smoothing: pelvis fore-aft accelerations ~3 m/s^2 median, like
     # measured walking, for ~4 cm stance-foot slip at most (40 ms: 6.5 m/s^2, 2 cm)
@@ -472,7 +474,8 @@ def _walk_common(name: str, fr: _Frame, speed: float, stride_hz: float | None, a
 
 def build_walk_straight(fr: _Frame, p: WalkStraightParams, seed: int) -> MotionClip:
     psi = np.full(fr.T, deg(p.heading_deg))
-    return _walk_common("walk_straight", fr, p.speed_mps, p.stride_hz, p.arm_swing_deg, psi, seed)
+    return _walk_common("walk_straight", fr, p.speed_mps, p.stride_hz, p.arm_swing_deg, psi, seed,
+                        backward=p.backward)
 
 
 def _turn_list(fr: _Frame, start: float, straight_s: float, turn_s: float, pattern,
