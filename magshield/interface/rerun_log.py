@@ -20,7 +20,8 @@ plots/IMU/mag_norm                    ``|m|`` (normalised: 1 = Earth field)
 plots/IMU/true_disturbed              the truth's disturbance label (0 / 1)
 plots/IMU/detector_flag/METHOD        1 where the method kept the magnetometer out
 plots/IMU/heading_error/METHOD        absolute heading error, degrees
-plots/IMU/yaw_correction/METHOD       the corrector's yaw correction on a leaf, degrees
+plots/IMU/yaw_correction/METHOD       the corrector's applied yaw correction on a leaf, degrees
+plots/IMU/yaw_correction/METHOD_delta its predicted Delta before the weight, degrees
 plots/corrector/weight/METHOD         the corrector's weight w in [0, 1]
 ====================================  ==========================================================
 
@@ -317,11 +318,14 @@ def _log_plots(stream: rr.RecordingStream, rec: Recording,
         c = method_color(m)
         if "weight" in r.extras:
             _scalars(stream, f"plots/corrector/weight/{m}", t, r.extras["weight"], f"{m} w", c)
-        if "yaw_correction" in r.extras:
-            yc = np.degrees(np.asarray(r.extras["yaw_correction"], dtype=float))
-            for k, li in enumerate(LEAF_INDICES):
-                _scalars(stream, f"plots/{IMU_NAMES[li]}/yaw_correction/{m}", t, yc[:, k],
-                         f"{m} correction", c)
+        # yaw_correction = w * Delta (applied); delta = the network's Delta before the weight.
+        for key, label in (("yaw_correction", "correction"), ("delta", "predicted delta")):
+            if key in r.extras and np.shape(r.extras[key]) == (rec.num_frames, len(LEAF_INDICES)):
+                yc = np.degrees(np.asarray(r.extras[key], dtype=float))
+                for k, li in enumerate(LEAF_INDICES):
+                    _scalars(stream, f"plots/{IMU_NAMES[li]}/yaw_correction/{m}"
+                             + ("" if key == "yaw_correction" else "_delta"), t, yc[:, k],
+                             f"{m} {label}", c)
 
 
 def blueprint(methods: list[str], has_corrector: bool = False) -> rrb.Blueprint:
