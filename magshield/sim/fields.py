@@ -86,21 +86,26 @@ def dipole_field(p_W: np.ndarray, pos_W: np.ndarray, moment_Am2: np.ndarray) -> 
     The caller keeps observers away from the dipoles (see :class:`FieldModel`).
     """
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
-    pos_W = np.asarray(pos_W, dtype=float).reshape(-1, 3)
+    X = np.asarray(pos_W, dtype=float).reshape(-1, 3)
     m = np.asarray(moment_Am2, dtype=float).reshape(-1, 3)
     out = np.zeros_like(p_W)
     if len(m) == 0:
         return out
-    # Block so that the (block, M, 3) temporaries stay a few tens of MB.
-    step = max(1, _BLOCK * 8 // max(len(m), 1))
+    c = np.einsum("mk,mk->m", X, m)  # X_j . m_j
+    # Blocks of (n, M) pair arrays, a few MB each; the sums over dipoles go through matmuls:
+    # sum_j w_nj (p_n - X_j) = p_n sum_j w_nj - (w @ X)_n, and m . r = m . p - X_j . m_j.
+    step = max(1, _BLOCK * 4 // len(m))
     for s in range(0, len(p_W), step):
-        r = p_W[s : s + step, None, :] - pos_W[None, :, :]  # (n, M, 3)
-        r2 = np.einsum("nmk,nmk->nm", r, r)
-        inv_r3 = r2 ** -1.5
-        mr = np.einsum("nmk,mk->nm", r, m)
-        out[s : s + step] = _K * (
-            np.einsum("nm,nmk->nk", 3.0 * mr * inv_r3 / r2, r) - inv_r3 @ m
-        )
+        p = p_W[s : s + step]
+        r2 = (p[:, 0:1] - X[:, 0]) ** 2
+        r2 += (p[:, 1:2] - X[:, 1]) ** 2
+        r2 += (p[:, 2:3] - X[:, 2]) ** 2
+        inv_r2 = 1.0 / r2
+        inv_r3 = inv_r2 * np.sqrt(inv_r2)
+        # m . p by broadcasting: a (n, 3) @ (3, M) BLAS call is slow under multithreading.
+        mp = p[:, 0:1] * m[:, 0] + p[:, 1:2] * m[:, 1] + p[:, 2:3] * m[:, 2]
+        w = (mp - c) * inv_r3 * inv_r2 * 3.0
+        out[s : s + step] = _K * (p * w.sum(axis=1, keepdims=True) - w @ X - inv_r3 @ m)
     return out
 
 
@@ -496,6 +501,15 @@ class FieldModel:
         dip = [s for s in self.sources if isinstance(s, (DipoleSource, SphereSource))]
         self._dip_pos = np.array([s.center_W for s in dip]).reshape(-1, 3)
         self._dip_m = np.array([s.dipole_moment_Am2() for s in dip]).reshape(-1, 3)
+        # Point-like sources (dipole, sphere): one blocked pairwise clearance test for all.
+        self._pt_idx = np.array(
+            [i for i, s in enumerate(self.sources) if isinstance(s, (DipoleSource, SphereSource))],
+            dtype=int,
+        )
+        self._pt_r2 = np.array(
+            [(self.sources[i].bounding_radius_m() + self.min_distance_m) ** 2
+             for i in self._pt_idx]
+        )
         self._wires = [s for s in self.sources if isinstance(s, WireSource)]
         self._shaped = [
             s for s in self.sources if isinstance(s, (CuboidSource, CylinderSource, LoopSource))
@@ -512,8 +526,22 @@ class FieldModel:
         """(N,) bool: positions (N, 3) too close to any source; and the offending source indices."""
         p = np.asarray(p_W, dtype=float).reshape(-1, 3)
         mask = np.zeros(len(p), dtype=bool)
-        hit: list[int] = []
+        hit_set: set[int] = set()
+        if len(self._pt_idx):
+            X = self._dip_pos  # the same sources in the same order as _pt_idx
+            step = max(1, _BLOCK * 4 // len(X))
+            for s0 in range(0, len(p), step):
+                q = p[s0 : s0 + step]
+                d2 = (q[:, 0:1] - X[:, 0]) ** 2
+                d2 += (q[:, 1:2] - X[:, 1]) ** 2
+                d2 += (q[:, 2:3] - X[:, 2]) ** 2
+                close = d2 <= self._pt_r2
+                if close.any():
+                    mask[s0 : s0 + step] |= close.any(axis=1)
+                    hit_set.update(self._pt_idx[np.flatnonzero(close.any(axis=0))].tolist())
         for i, s in enumerate(self.sources):
+            if isinstance(s, (DipoleSource, SphereSource)):
+                continue
             if isinstance(s, WireSource):
                 cand = np.ones(len(p), dtype=bool)
             else:  # cheap sphere test first; the exact test only on candidates
@@ -524,9 +552,9 @@ class FieldModel:
             m = np.zeros(len(p), dtype=bool)
             m[cand] = s.near_mask(p[cand], self.min_distance_m)
             if m.any():
-                hit.append(i)
+                hit_set.add(i)
                 mask |= m
-        return mask, hit
+        return mask, sorted(hit_set)
 
     def sources_field(self, p: np.ndarray) -> np.ndarray:
         """Field of the sources only (no Earth) at (N, 3) positions, tesla; no clearance check."""
