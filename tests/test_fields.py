@@ -204,3 +204,14 @@ def test_field_keeps_leading_shape():
     B = fm.field(p)
     assert B.shape == (4, 6, 3)
     np.testing.assert_allclose(B.reshape(-1, 3), fm.field(p.reshape(-1, 3)))
+
+
+def test_clearance_error_names_only_the_offending_source_among_many():
+    srcs = [DipoleSource(position_m=(float(i), 0.0, 0.0), label=f"d{i}") for i in range(50)]
+    srcs.append(SphereSource(position_m=(0.0, 2.0, 0.0), diameter_m=0.1, label="ball"))
+    fm = FieldModel(srcs, EARTH)
+    with pytest.raises(FieldError) as e:
+        fm.field(np.array([[0.5, 0.5, 0.0], [17.01, 0.0, 0.0]]))
+    assert "'d17'" in str(e.value) and "'d16'" not in str(e.value) and "index 1" in str(e.value)
+    mask, hit = fm.near_mask(np.array([[0.0, 2.04, 0.0], [3.0, 0.0, 0.025], [3.0, 0.0, 0.03]]))
+    assert mask.tolist() == [True, True, False] and hit == [3, 50]
