@@ -215,3 +215,18 @@ def test_clearance_error_names_only_the_offending_source_among_many():
     assert "'d17'" in str(e.value) and "'d16'" not in str(e.value) and "index 1" in str(e.value)
     mask, hit = fm.near_mask(np.array([[0.0, 2.04, 0.0], [3.0, 0.0, 0.025], [3.0, 0.0, 0.03]]))
     assert mask.tolist() == [True, True, False] and hit == [3, 50]
+
+
+def test_fast_path_exact_inside_a_loop_and_beside_magnets():
+    loop = LoopSource(position_m=(0.0, 0.0, 1.0), diameter_m=0.4, current_A=3.0)
+    cub = CuboidSource(position_m=(1.0, 0.0, 1.0), dimension_m=(0.04, 0.02, 0.004),
+                       polarization_T=(0.0, 0.0, 1.2))
+    fm = FieldModel([loop, cub], np.zeros(3))
+    r = np.linspace(0.0, 0.15, 16)
+    inside = np.stack([r, 0.001 * np.ones_like(r), np.ones_like(r)], -1)  # across the loop disc
+    beside = np.array([[1.0, 0.0, 1.0 + 0.002 + 0.006], [1.0 + 0.02 + 0.006, 0.0, 1.0]])
+    p = np.concatenate([inside, beside])
+    ref = loop.to_magpylib().getB(p) + cub.to_magpylib().getB(p)
+    # Exact near each source; each one's far field (the other's) is its dipole: < 1 nT off here.
+    np.testing.assert_allclose(fm.field(p), ref, rtol=0, atol=1e-9)
+    assert np.all(np.isfinite(fm.field(p)))

@@ -559,27 +559,43 @@ class FieldModel:
     def sources_field(self, p: np.ndarray) -> np.ndarray:
         """Field of the sources only (no Earth) at (N, 3) positions, tesla; no clearance check."""
         B = np.zeros_like(p)
-        if len(self._dip_m):
-            if len(self._dip_m) == 1:
-                B += single_dipole_field(p, self._dip_pos[0], self._dip_m[0])
-            else:
-                B += dipole_field(p, self._dip_pos, self._dip_m)
+        # Point dipoles, spheres and (with a finite far-field ratio) the shaped sources' dipoles
+        # in one pairwise sum; shaped sources then get exact-minus-dipole near themselves.
+        # Loops stay out of the joint sum: points inside a loop may sit at its centre, where the
+        # dipole term diverges; magnets' centres are always inside the clearance zone.
+        fast_shaped = self._collection is None and bool(self._shaped)
+        pos, mom = self._dip_pos, self._dip_m
+        magnets = [s for s in self._shaped if not isinstance(s, LoopSource)]
+        if fast_shaped and magnets:
+            pos = np.concatenate([pos, [s.center_W for s in magnets]])
+            mom = np.concatenate([mom, [s.dipole_moment_Am2() for s in magnets]])
+        if len(mom) == 1:
+            B += single_dipole_field(p, pos[0], mom[0])
+        elif len(mom):
+            B += dipole_field(p, pos, mom)
         for w in self._wires:
             B += wire_field(p, w.vertices_m, w.current_A)
         if self._collection is not None:
             import magpylib as magpy
 
             B += np.asarray(magpy.getB(self._collection, p, sumup=True)).reshape(-1, 3)
-        elif self._shaped:
+        elif fast_shaped:
             for s, obj in zip(self._shaped, self._shaped_magpy, strict=True):
-                c, m = s.center_W, s.dipole_moment_Am2()
-                d2 = np.einsum("nk,nk->n", p - c, p - c)
-                near = d2 < (self.far_field_ratio * s.bounding_radius_m()) ** 2
-                far = ~near
-                if far.any():
-                    B[far] += single_dipole_field(p[far], c, m)
-                if near.any():
-                    B[near] += np.asarray(obj.getB(p[near])).reshape(-1, 3)
+                c = s.center_W
+                r = self.far_field_ratio * s.bounding_radius_m()
+                # Cheap box test, then the sphere test on the few candidates.
+                cand = np.flatnonzero(np.all(np.abs(p - c) < r, axis=1))
+                q = p[cand]
+                idx = cand[np.einsum("nk,nk->n", q - c, q - c) < r * r]
+                exact = np.asarray(obj.getB(p[idx])).reshape(-1, 3) if len(idx) else 0.0
+                if isinstance(s, LoopSource):
+                    far = np.ones(len(p), dtype=bool)
+                    far[idx] = False
+                    B[far] += single_dipole_field(p[far], c, s.dipole_moment_Am2())
+                    if len(idx):
+                        B[idx] += exact
+                elif len(idx):
+                    B[idx] += exact - single_dipole_field(p[idx], c, s.dipole_moment_Am2())
         return B
 
     def field(self, p_W: np.ndarray) -> np.ndarray:
