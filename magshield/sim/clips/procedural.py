@@ -811,8 +811,9 @@ SPECS: dict[str, ClipSpec] = {s.name: s for s in (
 def build(name: str, p: ClipParams, *, seed: int = 0, fps: float = 100.0) -> MotionClip:
     """Build built-in clip ``name`` with parameters ``p`` at ``fps`` (seeded jitter).
 
-    A clip shorter than twice its still + ramp lead-in (e.g. a 2.5 s test clip) gets both shrunk
-    so that they take half of it; short clips may then hold no full repetition (jump, squat)."""
+    A clip with less than 1 s between its lead-in and lead-out (still + ramp at both ends; e.g. a
+    2.5 s test clip) gets both shrunk so that they take half of it; short clips may then hold no
+    full repetition (jump, squat)."""
     spec = SPECS[name]
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, got {fps}")
@@ -822,7 +823,7 @@ def build(name: str, p: ClipParams, *, seed: int = 0, fps: float = 100.0) -> Mot
         raise ValueError(f"clip {name!r}: still_s must be >= 0 and ramp_s > 0, got "
                          f"{p.still_s}, {p.ramp_s}")
     lead = 2 * (p.still_s + p.ramp_s)
-    if lead > 0.5 * p.duration_s:  # short clip: shrink the still and ramp parts to half of it
+    if lead > p.duration_s - 1.0:  # short clip: shrink the still and ramp parts to half of it
         f = 0.5 * p.duration_s / lead
         p = dataclasses.replace(p, still_s=p.still_s * f, ramp_s=p.ramp_s * f)
     n = int(np.floor(p.duration_s * fps + 1e-9)) + 1
