@@ -170,9 +170,13 @@ def plot_distributions(per_scene: dict[str, dict[str, np.ndarray]], path: str | 
     from ..interface.rerun_log import method_color
 
     scenes = list(per_scene)
-    fig, axes = plt.subplots(1, len(scenes), figsize=(max(4.0, 3.2 * len(scenes)), 3.6),
+    ncols = min(4, len(scenes))
+    nrows = -(-len(scenes) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(max(4.0, 3.4 * ncols), 3.4 * nrows),
                              squeeze=False, sharey=True)
-    for ax, scene in zip(axes[0], scenes, strict=True):
+    for ax in axes.reshape(-1)[len(scenes):]:
+        ax.set_visible(False)
+    for ax, scene in zip(axes.reshape(-1), scenes, strict=False):
         methods = list(per_scene[scene])
         data = [per_scene[scene][m] for m in methods]
         bp = ax.boxplot(data, whis=(5, 95), showfliers=False, patch_artist=True)
@@ -182,7 +186,8 @@ def plot_distributions(per_scene: dict[str, dict[str, np.ndarray]], path: str | 
         ax.set_xticks(range(1, len(methods) + 1), methods, rotation=30, fontsize=8)
         ax.set_title(scene, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-    axes[0][0].set_ylabel("heading error (deg)\nbox: quartiles, whiskers: 5-95 %")
+    for row in axes:
+        row[0].set_ylabel("heading error (deg)\nbox: quartiles, whiskers: 5-95 %")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
