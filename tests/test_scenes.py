@@ -263,3 +263,24 @@ def test_scenes_and_scene_commands(tmp_path, capsys):
     assert scene_from_toml(capsys.readouterr().out) == load_scene("kitchen")
     assert main(["scene", "no_such_room"]) == 2
     assert "unknown scene" in capsys.readouterr().out
+
+
+def test_strong_field_saturates_the_sensor_without_breaking():
+    """A magnet 6 cm from the right forearm: finite streams, saturated flags (H1's sensor)."""
+    sim = pytest.importorskip("magshield.sim.simulate")
+    from magshield.constants import IMU_NAMES
+    from magshield.sim.clips import make_clip
+
+    clip = make_clip("idle", duration_s=2.0)
+    p_rarm = sim.simulate(clip, scene="clean").truth["true_p_W"][:, IMU_NAMES.index("rarm")]
+    centre = p_rarm.mean(axis=0) + np.array([0.0, 0.0, 0.06])
+    magnet = DipoleSource(label="magnet", position_m=tuple(centre), moment_Am2=(0.0, 0.0, 20.0),
+                          radius_m=0.01)
+    scene = Scene(name="strong", room_size_m=(4.0, 4.0, 3.0), sources=(magnet,))
+    rec = sim.simulate(clip, scene=scene, sensor="consumer")
+    B = np.linalg.norm(rec.truth["true_B_W"][:, IMU_NAMES.index("rarm")], axis=-1)
+    assert B.max() > 4.9e-3  # beyond the consumer preset's +-4900 uT
+    assert np.all(np.isfinite(rec.mag_S))
+    sat = rec.truth.get("saturated_mag", rec.extras.get("saturated_mag"))
+    assert sat is not None and sat[:, IMU_NAMES.index("rarm")].any()
+    assert not sat[:, IMU_NAMES.index("head")].any()
