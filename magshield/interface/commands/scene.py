@@ -148,7 +148,9 @@ def draw_map(scene, heights, step_m: float, out: Path, *, full_room: bool = Fals
     fig, axes = plt.subplots(2, n, figsize=(panel_w * n + 1.6, 2 * panel_h + 1.2), squeeze=False,
                              constrained_layout=True)
     extent = (lo[0], hi[0], lo[1], hi[1])
-    centers = np.array([src.center_W for src in scene.sources]).reshape(-1, 3)
+    # Wires are drawn as lines; everything else as a marker at its centre.
+    centers = np.array([src.center_W for src in scene.sources
+                        if getattr(src, "vertices_m", None) is None]).reshape(-1, 3)
     im0 = im1 = None
     for j, (z, d) in enumerate(zip(heights, maps, strict=True)):
         ratio = np.clip(d["norm_ratio"], 0.25, 4.0)
@@ -182,7 +184,8 @@ def draw_map(scene, heights, step_m: float, out: Path, *, full_room: bool = Fals
     if len(scene.explicit_sources) <= 24:  # name the sources once, where they do not crowd
         for src in scene.explicit_sources:
             c = src.center_W
-            if src.label and x0 <= c[0] <= x1 and y0 <= c[1] <= y1:
+            wire = getattr(src, "vertices_m", None) is not None
+            if src.label and not wire and x0 <= c[0] <= x1 and y0 <= c[1] <= y1:
                 axes[0, 0].annotate(src.label, (c[0], c[1]), fontsize=5, xytext=(2, 2),
                                     textcoords="offset points")
     fig.colorbar(im0, ax=axes[0, :].tolist(), shrink=0.9,
