@@ -284,3 +284,15 @@ def test_strong_field_saturates_the_sensor_without_breaking():
     sat = rec.truth.get("saturated_mag", rec.extras.get("saturated_mag"))
     assert sat is not None and sat[:, IMU_NAMES.index("rarm")].any()
     assert not sat[:, IMU_NAMES.index("head")].any()
+
+
+def test_scene_pickles_without_its_cache():
+    import pickle
+
+    s = load_scene("lab_bench")
+    p = np.array([[0.0, 0.0, 1.0], [1.0, 1.0, 0.5]])
+    B = s.field_W(p)
+    assert s._cache  # the field model is cached after the first call
+    back = pickle.loads(pickle.dumps(s))
+    assert back == s and not back._cache
+    np.testing.assert_array_equal(back.field_W(p), B)

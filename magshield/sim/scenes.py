@@ -78,9 +78,17 @@ __all__ = [
 ]
 
 #: The shipped scene files (the repository's ``scenes/`` folder). ``MAGSHIELD_SCENES`` overrides.
-SCENES_DIR = Path(
-    os.environ.get("MAGSHIELD_SCENES", Path(__file__).resolve().parents[2] / "scenes")
-)
+def _default_scenes_dir() -> Path:
+    # The repository's scenes/ beside the package (editable install); in a built wheel the
+    # files would live in the package as magshield/scenes/ (pyproject's package-data).
+    here = Path(__file__).resolve()
+    for cand in (here.parents[2] / "scenes", here.parents[1] / "scenes"):
+        if cand.is_dir():
+            return cand
+    return here.parents[2] / "scenes"
+
+
+SCENES_DIR = Path(os.environ.get("MAGSHIELD_SCENES", _default_scenes_dir()))
 #: Sources may sit this far outside the room box (in walls, floor slab, ceiling), m.
 ROOM_MARGIN_M = 0.5
 #: Ankle, hip and head height of an adult (the heights a scene is summarised at), m.
@@ -395,6 +403,15 @@ class Scene:
     generators: tuple[Generator, ...] = ()
     path: str | None = field(default=None, compare=False)
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        # Pickle (e.g. to worker processes) without the cached field model.
+        state = dict(self.__dict__)
+        state["_cache"] = {}
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
 
     def __post_init__(self) -> None:
         explicit = tuple(s for s in self.sources if not isinstance(s, GeneratedDipole))
