@@ -8,7 +8,7 @@ metadata per sequence (``clip_key`` names the motion). The split is by motion: e
 Training: random windows of ``seq_len`` frames (sequence chunks, zero initial LSTM state), Adam,
 batch 256, MSE on (cos, sin) (see :mod:`.model`), cosine learning-rate decay, gradient clipping,
 bfloat16 autocast on CPU when ``bf16`` (AMX / AVX-512 BF16 CPUs train ~2.5x faster). Seeds:
-numpy and torch from ``seed``; at most ``threads`` torch threads.
+numpy and torch from ``seed``; ``threads`` torch threads (default 1).
 
 Validation figures (written into the checkpoint's ``metrics``): loss, mean |Delta| (what a zero
 prediction leaves), mean |Delta - Delta_pred| (what the network leaves), in degrees.
@@ -53,7 +53,9 @@ class TrainConfig:
     grad_clip: float = 1.0
     std_floor: float = 1e-2
     seed: int = 0
-    threads: int = 2
+    #: torch threads. 1 by default: on a shared, oversubscribed 2-core machine two OpenMP threads
+    #: ran 2-8x slower than one (barrier spinning); raise it on an idle machine.
+    threads: int = 1
     bf16: bool = True
     #: Stop early (and still save) after this many minutes; None = no limit.
     max_minutes: float | None = None
