@@ -230,3 +230,24 @@ def test_fast_path_exact_inside_a_loop_and_beside_magnets():
     # Exact near each source; each one's far field (the other's) is its dipole: < 1 nT off here.
     np.testing.assert_allclose(fm.field(p), ref, rtol=0, atol=1e-9)
     assert np.all(np.isfinite(fm.field(p)))
+
+
+def test_geometry_for_drawing():
+    """What rerun_log draws from: type, label, position, R_WL, sizes, moment (or None)."""
+    srcs = [*SHAPED, SphereSource(label="ball", diameter_m=0.03),
+            DipoleSource(label="steel", radius_m=0.1),
+            WireSource(label="cable", vertices_m=((0, 0, 0), (1, 0, 0)))]
+    sizes = {"cuboid": ["dimension_m"], "cylinder": ["diameter_m", "height_m"],
+             "sphere": ["diameter_m"], "dipole": ["radius_m"], "loop": ["diameter_m"],
+             "wire": ["vertices_m", "radius_m"]}
+    for s in srcs:
+        g = s.geometry()
+        assert g["type"] == s.type and g["label"] == s.label
+        assert g["position_m"].shape == (3,) and g["R_WL"].shape == (3, 3)
+        np.testing.assert_allclose(g["R_WL"] @ g["R_WL"].T, np.eye(3), atol=1e-12)
+        for k in sizes[s.type]:
+            assert k in g, (s.type, k)
+        if s.type == "wire":
+            assert g["dipole_moment_Am2"] is None and g["vertices_m"].shape == (2, 3)
+        else:
+            np.testing.assert_allclose(g["dipole_moment_Am2"], s.dipole_moment_Am2())

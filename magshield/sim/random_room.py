@@ -223,7 +223,8 @@ def random_room(
         extent = np.zeros(2)
     walk = np.full(2, p.walk_radius_m) if path_xy is None else np.max(np.abs(path_xy), axis=0)
     half = np.maximum(extent, walk) + 0.5
-    size = (float(2 * half[0]), float(2 * half[1]), float(p.room_height_m))
+    # Whole decimetres: tidy files, and the room still holds every source.
+    size = (math.ceil(20 * half[0]) / 10, math.ceil(20 * half[1]) / 10, float(p.room_height_m))
     mag_uT = rng.uniform(*p.earth_magnitude_uT)
     incl = rng.uniform(*p.inclination_deg)
     decl = rng.uniform(*p.declination_deg)
