@@ -100,3 +100,10 @@ def test_shaped_magnets_have_the_drawn_moment():
     m = np.array([np.linalg.norm(src.dipole_moment_Am2()) for src in s.sources])
     np.testing.assert_allclose(m, 10.0, rtol=1e-9)
     assert {src.type for src in s.sources} == {"cuboid", "cylinder", "sphere"}
+
+
+def test_fixed_room_size_drops_sources_outside():
+    p = RandomRoomParams(room_floor_m=(6.0, 5.0), count=(30, 30))
+    s = random_room(4, p)
+    assert s.room_size_m == (6.0, 5.0, 3.0) and len(s.sources) < 30
+    assert scene_from_toml(s.to_toml()) == s  # every kept source is inside the room (+ margin)

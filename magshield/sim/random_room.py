@@ -72,6 +72,9 @@ class RandomRoomParams:
     walk_radius_m: float = 3.0
     #: Room height, m (floor and ceiling sources sit within 0.5 m of the room box).
     room_height_m: float = 3.0
+    #: Room floor size (x, y), m; None: just big enough for the walk area and every source.
+    #: With a fixed size, sources that would fall outside it (plus the 0.5 m margin) are dropped.
+    room_floor_m: tuple[float, float] | None = None
     #: Earth field: magnitude (uT), inclination and declination (deg), each uniform in a range.
     earth_magnitude_uT: tuple[float, float] = (50.0, 50.0)
     inclination_deg: tuple[float, float] = (60.0, 60.0)
@@ -83,6 +86,10 @@ class RandomRoomParams:
             if isinstance(v, list | tuple):
                 v = tuple(v)
                 setattr(self, f.name, v)
+                if f.name == "room_floor_m":  # a size, not a range
+                    if len(v) != 2:
+                        raise SceneError(f"RandomRoomParams.room_floor_m must be (x, y), got {v}")
+                    continue
                 if len(v) != 2 or v[0] > v[1]:
                     raise SceneError(f"RandomRoomParams.{f.name} must be (low, high) with "
                                      f"low <= high, got {v}")
@@ -96,6 +103,8 @@ class RandomRoomParams:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise SceneError(f"RandomRoomParams.{name} must be in [0, 1], got "
                                  f"{getattr(self, name)}")
+        if self.room_floor_m is not None and min(self.room_floor_m) <= 0:
+            raise SceneError(f"RandomRoomParams.room_floor_m must be > 0, got {self.room_floor_m}")
         if self.gap_m[0] <= 0 or self.walk_radius_m <= 0 or self.room_height_m <= 0:
             raise SceneError("RandomRoomParams gap_m, walk_radius_m and room_height_m must be > 0")
 
@@ -215,6 +224,11 @@ def random_room(
             sources.append(DipoleSource(label=label, position_m=tuple(map(float, pos)),
                                         moment_Am2=tuple(map(float, m)), radius_m=0.02))
 
+    if p.room_floor_m is not None:
+        from .scenes import ROOM_MARGIN_M
+
+        half_fixed = np.asarray(p.room_floor_m, dtype=float) / 2 + ROOM_MARGIN_M
+        sources = [s for s in sources if np.all(np.abs(s.center_W[:2]) <= half_fixed)]
     # Room: contains the walk area (or path) and every source, with the 0.5 m wall margin unused.
     if sources:
         xy_all = np.array([s.center_W[:2] for s in sources])
@@ -225,6 +239,8 @@ def random_room(
     half = np.maximum(extent, walk) + 0.5
     # Whole decimetres: tidy files, and the room still holds every source.
     size = (math.ceil(20 * half[0]) / 10, math.ceil(20 * half[1]) / 10, float(p.room_height_m))
+    if p.room_floor_m is not None:
+        size = (float(p.room_floor_m[0]), float(p.room_floor_m[1]), float(p.room_height_m))
     mag_uT = rng.uniform(*p.earth_magnitude_uT)
     incl = rng.uniform(*p.inclination_deg)
     decl = rng.uniform(*p.declination_deg)
