@@ -58,3 +58,19 @@ def test_format_table_plain_and_markdown():
     assert md.splitlines()[2] == "| a | 1.23 |" and "| bb | - |" in md
     plain = format_table(rows, ["method", "x"], markdown=False).splitlines()
     assert plain[0].startswith("method") and plain[2].endswith("1.23")
+
+
+def test_ablation_table_changes_against_the_baseline():
+    from magshield.eval.report import ablation_lines
+
+    summary = [
+        {"method": "eskf", "heading_rmse_deg": 10.0, "heading_rmse_dist_deg": 20.0,
+         "leaf_root_yaw_mae_deg": 8.0, "bone_total_mean_deg": float("nan")},
+        {"method": "detector", "heading_rmse_deg": 9.0, "heading_rmse_dist_deg": 15.0,
+         "leaf_root_yaw_mae_deg": 8.0, "bone_total_mean_deg": 5.0},
+    ]
+    text = "\n".join(ablation_lines(summary))
+    assert "| + detector (k = 3) | detector | 9.00 (-10 %) | 15.00 (-25 %) | 8.00 (+0 %) | 5.00 |" \
+        in text
+    assert "| + detector + corrector | magshield | - | - | - | - |" in text
+    assert ablation_lines(summary[1:]) == []  # no baseline, no ablation

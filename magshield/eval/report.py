@@ -196,6 +196,39 @@ def plot_distributions(per_scene: dict[str, dict[str, np.ndarray]], path: str | 
     return path
 
 
+#: The paper's ablation (table 2): baseline, + pose-aware detector, + detector and corrector.
+ABLATION: tuple[tuple[str, str], ...] = (
+    ("eskf", "baseline (k = 1)"), ("detector", "+ detector (k = 3)"),
+    ("magshield", "+ detector + corrector"),
+)
+_ABLATION_COLS = ("heading_rmse_deg", "heading_rmse_dist_deg", "leaf_root_yaw_mae_deg",
+                  "bone_total_mean_deg")
+
+
+def ablation_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
+    """The paper-style ablation: each stage's mean errors and their change against the baseline
+    (negative = better). Empty when the baseline ``eskf`` did not run."""
+    by = {r["method"]: r for r in summary}
+    if "eskf" not in by or not any(m in by for m, _ in ABLATION[1:]):
+        return []
+    base = by["eskf"]
+    rows = []
+    for m, label in ABLATION:
+        if m not in by:
+            rows.append({"stage": label, "method": m, **{c: None for c in _ABLATION_COLS}})
+            continue
+        row: dict[str, Any] = {"stage": label, "method": m}
+        for c in _ABLATION_COLS:
+            v, b = by[m].get(c), base.get(c)
+            ok = v is not None and b is not None and math.isfinite(v) and math.isfinite(b) and b
+            change = f" ({100 * (v - b) / b:+.0f} %)" if ok and m != "eskf" else ""
+            row[c] = "-" if v is None or not math.isfinite(v) else f"{v:.2f}{change}"
+        rows.append(row)
+    return ["### The paper's ablation at IMU level (change against the baseline)", "",
+            format_table(rows, ["stage", "method", *_ABLATION_COLS],
+                         ["stage", "method", *[COLUMNS[c] for c in _ABLATION_COLS]]), ""]
+
+
 def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
                  command: str | None = None) -> Path:
     """report.md with tables and PNG plots for a :class:`magshield.eval.suite.SuiteResult`."""
@@ -226,8 +259,10 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
     if command:
         lines += ["Reproduce with:", "", "```bash", command, "```", ""]
     lines += ["## Summary per method (mean over scenarios)", ""]
-    lines += [format_table(mean_by(ok, ["method"], cols), ["method", "n", *cols],
+    summary = mean_by(ok, ["method"], cols)
+    lines += [format_table(summary, ["method", "n", *cols],
                            ["method", "n", *[COLUMNS[c] for c in cols]]), ""]
+    lines += ablation_lines(summary)
     scenes = list(dict.fromkeys(r["scene"] for r in ok))
     if len(scenes) > 1 or len(suite.scenarios) > 1:
         lines += ["## Heading RMSE per scene", ""]
