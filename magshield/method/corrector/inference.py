@@ -30,6 +30,47 @@ from .weight import any_disturbed, apply_yaw_correction, corrector_weight, weigh
 _PRECISIONS = ("float32", "bfloat16")
 
 
+class _OpenBlasThreads:
+    """Pin numpy's bundled OpenBLAS to one thread around a call (restored afterwards).
+
+    At batch 1 a multi-threaded matrix-vector product only pays thread wake-ups; on a busy
+    machine it ran ~100x slower (100 vs 12 000 products/s). Found through ctypes in numpy's
+    bundled library; where it is not found (another BLAS) this does nothing.
+    """
+
+    def __init__(self) -> None:
+        self._get = self._set = None
+        try:
+            import ctypes
+            import glob
+
+            libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+            for path in glob.glob(os.path.join(libdir, "*openblas*")):
+                lib = ctypes.CDLL(path)
+                for get, set_ in (("scipy_openblas_get_num_threads64_",
+                                   "scipy_openblas_set_num_threads64_"),
+                                  ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+                                  ("openblas_get_num_threads", "openblas_set_num_threads")):
+                    if hasattr(lib, get) and hasattr(lib, set_):
+                        self._get, self._set = getattr(lib, get), getattr(lib, set_)
+                        self._get.restype = ctypes.c_int
+                        return
+        except OSError:
+            pass
+
+    def __enter__(self) -> None:
+        self._old = self._get() if self._get is not None else None
+        if self._old is not None and self._old != 1:
+            self._set(1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None and self._old != 1:
+            self._set(self._old)
+
+
+_BLAS_ONE_THREAD = _OpenBlasThreads()
+
+
 class YawCorrector:
     """A trained corrector network ready to predict leaf-minus-root yaw errors."""
 
@@ -109,6 +150,10 @@ class CorrectorStream:
 
     def step(self, feature: np.ndarray) -> np.ndarray:
         """One frame: feature (63,) -> Delta (5,) rad."""
+        with _BLAS_ONE_THREAD:
+            return self._step(feature)
+
+    def _step(self, feature: np.ndarray) -> np.ndarray:
         H = self._H
         z = np.maximum(np.asarray(feature, dtype=np.float32) @ self._W_in + self._b_in, 0.0)
         zh = self._zh
