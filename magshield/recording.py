@@ -80,6 +80,10 @@ OPTIONAL_KEYS: dict[str, tuple] = {
 }
 
 
+#: Per-IMU keys without a time axis that are not in the templates above (kept whole by ``slice``).
+STATIC_EXTRA_KEYS: frozenset[str] = frozenset({"true_p_B"})
+
+
 class RecordingError(ValueError):
     """A Recording file or array is malformed; the message names the file and the key."""
 
@@ -154,14 +158,20 @@ class Recording:
         """Frames ``[start, stop)`` of every time-major array."""
         T = self.num_frames
 
-        def cut(a: np.ndarray) -> np.ndarray:
-            return a[start:stop] if a.ndim and a.shape[0] == T else a
+        def cut(name: str, a: np.ndarray) -> np.ndarray:
+            # Known keys by their template; unknown extras by their leading dimension.
+            tmpl = TRUTH_KEYS.get(name, OPTIONAL_KEYS.get(name))
+            if tmpl is not None:
+                timed = tmpl[0] == "T"
+            else:
+                timed = name not in STATIC_EXTRA_KEYS and a.ndim > 0 and a.shape[0] == T
+            return a[start:stop] if timed else a
 
         return Recording(
             t=self.t[start:stop], acc_S=self.acc_S[start:stop], gyr_S=self.gyr_S[start:stop],
             mag_S=self.mag_S[start:stop], earth_field_W=self.earth_field_W, meta=dict(self.meta),
-            truth={k: (v if k == "true_R_SB" else cut(v)) for k, v in self.truth.items()},
-            extras={k: cut(v) for k, v in self.extras.items()},
+            truth={k: cut(k, v) for k, v in self.truth.items()},
+            extras={k: cut(k, v) for k, v in self.extras.items()},
             imu_names=self.imu_names, schema=self.schema,
         )
 

@@ -71,3 +71,15 @@ def test_readings_roundtrip_and_errors(tmp_path):
     with pytest.raises(ReadingsError, match="weight"):
         rd.save(tmp_path / "bad.npz")
     assert json.loads(str(np.load(tmp_path / "rd.npz")["params"])) == {"k": 1}
+
+
+def test_slice_keeps_per_imu_keys_when_T_equals_6():
+    r = _rec(T=6)
+    r.extras["calib_R_SB"] = np.broadcast_to(np.eye(3), (6, 3, 3)).copy()
+    r.truth["true_R_SB"] = np.broadcast_to(np.eye(3), (6, 3, 3)).copy()
+    r.truth["true_p_B"] = np.zeros((6, 3))
+    s = r.slice(1, 4)
+    assert s.num_frames == 3 and s.truth["true_R_WS"].shape[0] == 3
+    assert s.extras["calib_R_SB"].shape == (6, 3, 3)
+    assert s.truth["true_R_SB"].shape == (6, 3, 3) and s.truth["true_p_B"].shape == (6, 3)
+    assert s.truth["true_disturbed"].shape == (3, 6)
