@@ -51,7 +51,7 @@ from ..constants import EPS_ACC_MPS2, GRAVITY_MPS2
 
 __all__ = [
     "ESKFParams", "ESKFState", "ESKF", "ESKFInputError", "eskf_step", "eskf_batch",
-    "triad_R_GS", "params_from_config",
+    "triad_R_GS", "params_from_config", "ESKF_PRESETS",
 ]
 
 
@@ -103,11 +103,31 @@ class ESKFParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> ESKFParams:
-        """Build from a dict (e.g. parsed TOML/JSON); unknown keys raise naming the key."""
-        return params_from_config(cls, d)
+        """Build from a dict (e.g. parsed TOML/JSON); unknown keys raise naming the key.
+
+        ``{"preset": NAME, ...}`` starts from :data:`ESKF_PRESETS` [NAME], then applies the rest.
+        """
+        d = dict(d or {})
+        preset = d.pop("preset", "paper")
+        if preset not in ESKF_PRESETS:
+            raise ValueError(
+                f"ESKFParams: unknown preset {preset!r}; known: {sorted(ESKF_PRESETS)}")
+        return params_from_config(cls, {**ESKF_PRESETS[preset], **d})
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+#: Named parameter sets. ``paper``: the official release's noise figures (the defaults).
+#: ``robust``: tuned on real data (BROAD, 285 Hz, the 9 undisturbed trials: in-sample) and checked
+#: on simulated walking / jogging / gestures / squats at 100 Hz, where it also beats ``paper``:
+#: trust the magnetometer and accelerometer less, gate gravity tighter, no accelerometer bias
+#: (it soaks up sustained linear acceleration), a nearly constant gyro bias.
+ESKF_PRESETS: dict[str, dict[str, float]] = {
+    "paper": {},
+    "robust": {"acc_noise": 1.0, "mag_noise": 0.3, "eps_acc": 0.2, "acc_bias_walk": 0.0,
+               "init_acc_bias_std": 0.0, "gyr_bias_walk": 1e-6, "init_gyr_bias_std": 5e-4},
+}
 
 
 def params_from_config(cls: type, d: Mapping[str, Any] | None):
@@ -251,7 +271,7 @@ def _init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.nda
     st.initialised[idx] = True
 
 
-_YAW_ONLY = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+_YAW_ONLY = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 
 
 def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.ndarray,
@@ -337,7 +357,7 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
         # Robust (Huber-like) weighting: an innovation far outside its covariance (linear
         # acceleration that happens to keep |a| near g) has its noise inflated by d2 / chi2.
         d2 = np.einsum("ni,nij,nj->n", r, Sinv, r)
-        gate_a = gate_a * np.minimum(1.0, params.acc_robust_chi2 / np.maximum(d2, 1e-300))
+        gate_a = gate_a * np.sqrt(np.minimum(1.0, params.acc_robust_chi2 / np.maximum(d2, 1e-300)))
     Kt = Wt[:, 0:3, :]
     np.matmul(Sinv * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
     dx = np.einsum("nki,nk->ni", Kt, r)

@@ -76,7 +76,7 @@ def split_params(params: Mapping[str, Any] | None,
     e_keys = {f.name for f in fields(ESKFParams)}
     d_keys = {f.name for f in fields(DetectorParams)}
     for key, val in params.items():
-        if key in e_keys:
+        if key in e_keys or key == "preset":
             e[key] = val
         elif key in d_keys:
             d[key] = val

@@ -1,0 +1,1 @@
+"""Real-data loaders (method side: no simulator imports). ``broad``: BROAD benchmark trials."""
