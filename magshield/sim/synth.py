@@ -373,8 +373,8 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
 #: Named configurations (``magshield synth --preset NAME``). "shipped" makes the data of the
 #: shipped weights (bench/make_weights.sh); "naive" the ablation's; "tiny" a smoke test.
 SYNTH_PRESETS: dict[str, dict[str, Any]] = {
-    "shipped": {"num_shards": 40, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2025},
-    "naive": {"num_shards": 20, "sequences_per_shard": 4, "duration_s": 20.0, "seed": 2026,
+    "shipped": {"num_shards": 96, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2025},
+    "naive": {"num_shards": 48, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2026,
               "variant": "naive"},
     "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 7.0, "seed": 0},
 }
