@@ -9,6 +9,7 @@ from magshield.method.detector import DetectorParams, detect, nearest_neighbours
 from magshield.method.pose_source import (
     ImuPoseSource,
     TruthPoseSource,
+    half_way_bones,
     resolve_pose_source,
     skeleton_from_meta,
 )
@@ -107,3 +108,13 @@ def test_pose_source_resolution_and_truth():
     assert np.allclose(skeleton_from_meta({"skeleton": sk.to_dict()}).rest_joints, sk.rest_joints,
                        atol=1e-6)
     assert skeleton_from_meta({}).source == "default"
+
+
+def test_half_way_bones_are_the_slerp_midpoint():
+    rng = np.random.default_rng(5)
+    R_GB = rot.exp_so3(rng.normal(0, 1.0, (40, 6, 3)))
+    mid = half_way_bones(R_GB)  # neck, upper arms, thighs: half-way from the root
+    q = rot.matrix_to_quat(R_GB)
+    others = [IMU_NAMES.index(n) for n in ("head", "larm", "rarm", "lleg", "rleg")]
+    expect = rot.quat_to_matrix(rot.quat_slerp(q[:, [5]], q[:, others], 0.5))
+    np.testing.assert_allclose(mid, expect, atol=1e-12)

@@ -22,6 +22,8 @@ from .eskf import params_from_config
 
 __all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect"]
 
+_DIAG = {m: np.arange(m) for m in range(1, 33)}
+
 
 @dataclass
 class DetectorParams:
@@ -47,9 +49,7 @@ class DetectorParams:
 def norm_ok(mag_S: np.ndarray, eps_m: float = EPS_MAG) -> np.ndarray:
     """``| |m| - 1 | < eps_m`` per IMU. mag_S: (..., 3) normalised field -> (...) bool."""
     mag_S = np.asarray(mag_S, float)
-    nrm = np.sqrt(np.einsum("...i,...i->...", mag_S, mag_S))
-    with np.errstate(invalid="ignore"):
-        return np.abs(nrm - 1.0) < eps_m  # NaN compares False
+    return np.abs(np.sqrt((mag_S * mag_S).sum(-1)) - 1.0) < eps_m  # NaN compares False
 
 
 def nearest_neighbours(p: np.ndarray, k: int) -> np.ndarray:
@@ -59,9 +59,10 @@ def nearest_neighbours(p: np.ndarray, k: int) -> np.ndarray:
     if not 1 <= k <= M:
         raise ValueError(f"k = {k} must be within [1, {M}] (number of IMUs)")
     d = p[..., :, None, :] - p[..., None, :, :]
-    d2 = np.einsum("...k,...k->...", d, d)
-    d2 = np.where(np.isfinite(d2), d2, np.inf)
-    d2[..., np.arange(M), np.arange(M)] = -1.0  # itself always first
+    d2 = (d * d).sum(-1)
+    d2[np.isnan(d2)] = np.inf
+    diag = _DIAG[M] if M in _DIAG else np.arange(M)
+    d2[..., diag, diag] = -1.0  # itself always first
     return np.argsort(d2, axis=-1, kind="stable")[..., :k]
 
 
@@ -82,5 +83,8 @@ def detect(mag_S: np.ndarray, p_prev: np.ndarray | None = None,
     if p_prev.shape != np.shape(mag_S):
         raise ValueError(f"p_prev has shape {p_prev.shape}, expected {np.shape(mag_S)} like mag_S")
     nbr = nearest_neighbours(p_prev, params.k)  # (..., M, k)
-    ok_b = np.broadcast_to(ok[..., None, :], (*ok.shape, ok.shape[-1]))
-    return np.take_along_axis(ok_b, nbr, axis=-1).all(axis=-1)
+    M = ok.shape[-1]
+    if ok.ndim == 1:
+        return ok[nbr].all(axis=-1)
+    rows = np.arange(ok.size // M).reshape(*ok.shape[:-1], 1, 1) * M
+    return ok.reshape(-1)[nbr + rows].all(axis=-1)

@@ -159,48 +159,63 @@ for _i in range(3):
         _ADJ_D[_k] = 3 * ((_j + 2) % 3) + (_i + 1) % 3
 
 
+# R(q).reshape(9) == (q q^T).reshape(16) @ _Q2R for unit quaternions (w, x, y, z).
+_Q2R = np.zeros((16, 9))
+for _ij, _terms in enumerate((
+        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)),
+        ((1, 3, 2), (0, 2, 2)), ((1, 2, 2), (0, 3, 2)),
+        ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)),
+        ((2, 3, 2), (0, 1, -2)), ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)),
+        ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):
+    for _a, _b, _c in _terms:
+        _Q2R[4 * _a + _b, _ij] += _c
+# rot_z(a).reshape(9) == [cos a, sin a] @ _CS2R + _RZ1
+_CS2R = np.zeros((2, 9))
+_CS2R[0, 0] = _CS2R[0, 4] = 1.0
+_CS2R[1, 3], _CS2R[1, 1] = 1.0, -1.0
+_RZ1 = np.zeros(9)
+_RZ1[8] = 1.0
+_ADJ_IDX = np.stack([_ADJ_A, _ADJ_B, _ADJ_C, _ADJ_D])
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     """(N, 3) -> (N, 3, 3) cross-product matrices."""
     return (v @ _L_SKEW).reshape(v.shape[0], 3, 3)
 
 
-def _exp(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues for (N, 3) rotation vectors -> (N, 3, 3); Taylor branch near zero.
+def _quat_to_R(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) -> (N, 3, 3), one product."""
+    n = q.shape[0]
+    return ((q[:, :, None] * q[:, None, :]).reshape(n, 16) @ _Q2R).reshape(n, 3, 3)
 
-    ``Exp(phi) = cos(th) I + sin(th)/th [phi]x + (1 - cos(th))/th^2 phi phi^T``.
+
+def _exp(phi: np.ndarray) -> np.ndarray:
+    """Exp of (N, 3) rotation vectors -> (N, 3, 3), through the unit quaternion.
+
+    ``q = (cos(th/2), sin(th/2)/th phi)``: no cancellation near zero (no 1 - cos), exact 0 -> I.
     """
     n = phi.shape[0]
-    th2 = np.einsum("ij,ij->i", phi, phi)
-    small = th2 < 1e-12
-    th = np.sqrt(np.where(small, 1.0, th2))
-    cth = np.cos(th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cth) / (th * th))
-    out = (b[:, None] * phi)[:, :, None] * phi[:, None, :]
-    of = out.reshape(n, 9)
-    of += a[:, None] * (phi @ _L_SKEW)
-    of[:, ::4] += np.where(small, 1.0 - 0.5 * th2, cth)[:, None]
-    return out
+    th = np.sqrt((phi * phi).sum(1))
+    half = 0.5 * th
+    q = np.empty((n, 4))
+    q[:, 0] = np.cos(half)
+    q[:, 1:] = phi * (np.sin(half) / (th + (th == 0.0)))[:, None]
+    return _quat_to_R(q)
+
+
+def _rot_z_stack(angle: np.ndarray) -> np.ndarray:
+    """(N,) rad -> (N, 3, 3) rotations about z."""
+    cs = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return (cs @ _CS2R + _RZ1).reshape(angle.shape[0], 3, 3)
 
 
 def _inv3(S: np.ndarray) -> np.ndarray:
     """Inverse of (N, 3, 3) matrices by the adjugate (callers guarantee det > 0)."""
     s = S.reshape(S.shape[0], 9)
-    adj = s[:, _ADJ_A] * s[:, _ADJ_B] - s[:, _ADJ_C] * s[:, _ADJ_D]
-    det = s[:, 0] * adj[:, 0] + s[:, 1] * adj[:, 3] + s[:, 2] * adj[:, 6]
+    g = s[:, _ADJ_IDX]  # (N, 4, 9)
+    adj = g[:, 0] * g[:, 1] - g[:, 2] * g[:, 3]
+    det = (s[:, 0:3] * adj[:, 0::3]).sum(1)
     return (adj / det[:, None]).reshape(S.shape)
-
-
-def _rot_z_stack(angle: np.ndarray) -> np.ndarray:
-    """(N,) rad -> (N, 3, 3) rotations about z."""
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros((angle.shape[0], 3, 3))
-    out[:, 0, 0] = c
-    out[:, 0, 1] = -s
-    out[:, 1, 0] = s
-    out[:, 1, 1] = c
-    out[:, 2, 2] = 1.0
-    return out
 
 
 def triad_R_GS(acc_S: np.ndarray, mag_S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -244,6 +259,7 @@ class ESKFState:
     initialised: np.ndarray
     t_last: float | None = None
     frames: int = 0
+    all_initialised: bool = False
 
     @classmethod
     def empty(cls, n: int) -> ESKFState:
@@ -254,7 +270,8 @@ class ESKFState:
 
     def copy(self) -> ESKFState:
         return ESKFState(self.R_GS.copy(), self.b_acc.copy(), self.b_gyr.copy(), self.P.copy(),
-                         self.initialised.copy(), self.t_last, self.frames)
+                         self.initialised.copy(), self.t_last, self.frames,
+                         self.all_initialised)
 
 
 def _initial_P(params: ESKFParams, n: int) -> np.ndarray:
@@ -269,6 +286,7 @@ def _init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.nda
     st.b_gyr[idx] = 0.0
     st.P[idx] = _initial_P(params, len(idx))
     st.initialised[idx] = True
+    st.all_initialised = bool(st.initialised.all())
 
 
 _YAW_ONLY = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
@@ -283,6 +301,10 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     dt: s since the previous frame (0 on the first). mag_allowed: (N,) bool or None (= all).
     Returns ``valid`` (N,) (finite sample and initialised) and ``mag_used`` (N,) bools.
     """
+    total = acc_S + gyr_S if mag_S is None else acc_S + gyr_S + mag_S  # NaN/inf propagate
+    if st.all_initialised and np.isfinite(total).all():
+        return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, None, mag_allowed,
+                          np.ones(acc_S.shape[0], bool), np.ones(acc_S.shape[0], bool))
     fin_a = np.isfinite(acc_S).all(1)
     fin_g = np.isfinite(gyr_S).all(1)
     fin_m = np.isfinite(mag_S).all(1) if mag_S is not None else np.ones_like(fin_a)
@@ -309,28 +331,60 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     else:
         dt_n = None
     finite = fin_a & fin_g & fin_m
+    st.all_initialised = bool(st.initialised.all())
+    return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, dt_n, mag_allowed, use_mag,
+                      finite & st.initialised)
+
+
+def _q_rate(params: ESKFParams) -> np.ndarray:
+    return np.array([params.gyr_noise**2] * 3 + [params.acc_bias_walk**2] * 3
+                    + [params.gyr_bias_walk**2] * 3)
+
+
+_Q_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def _q_shared(params: ESKFParams, dt: float) -> np.ndarray:
+    """Process-noise diagonal (9,) for one dt (cached: streams have a constant rate)."""
+    key = (params.gyr_noise, params.acc_bias_walk, params.gyr_bias_walk, dt)
+    q = _Q_CACHE.get(key)
+    if q is None:
+        if len(_Q_CACHE) > 256:
+            _Q_CACHE.clear()
+        q = _q_rate(params) * np.array([dt] * 3 + [1.0] * 6) * dt
+        q.setflags(write=False)
+        _Q_CACHE[key] = q
+    return q
+
+
+def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.ndarray,
+               mag_S: np.ndarray | None, dt: float, dt_n: np.ndarray | None,
+               mag_allowed: np.ndarray | None, use_mag: np.ndarray, valid: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Predict + gravity + magnetic update on clean inputs (unusable samples already zeroed)."""
     n = acc_S.shape[0]
     R, P = st.R_GS, st.P
 
     # 1. prediction: R <- R Exp((w - b) dt); P <- F P F^T + Q, F = I except F[theta, bgyr] = -R dt.
     if dt_n is None:
         w_dt = (gyr_S - st.b_gyr) * dt
-        dtv = np.full(n, float(dt))
+        dtv = float(dt)
     else:
         w_dt = (gyr_S - st.b_gyr) * dt_n[:, None]
         dtv = dt_n
     R = R @ _exp(w_dt)
     # F P F^T = P + E G + G^T E^T with E = [-R dt; 0; 0] (9x3) and G = P_w + P_ww E^T / 2, so
     # only the theta rows/columns change: M = -E_theta G = Rdt P_w - Rdt P_ww Rdt^T / 2.
-    Rdt = R * dtv[:, None, None]
+    Rdt = R * dtv if dt_n is None else R * dtv[:, None, None]
     M = Rdt @ P[:, 6:9, :]
     M[:, :, 0:3] -= 0.5 * (np.ascontiguousarray(M[:, :, 6:9]) @ Rdt.transpose(0, 2, 1))
     P[:, 0:3, :] -= M
     P[:, :, 0:3] -= M.transpose(0, 2, 1)
-    q = np.empty((n, 9))
-    q[:, 0:3] = (params.gyr_noise * dtv)[:, None] ** 2
-    q[:, 3:6] = (params.acc_bias_walk**2 * dtv)[:, None]
-    q[:, 6:9] = (params.gyr_bias_walk**2 * dtv)[:, None]
+    q_rate = _q_rate(params)
+    if dt_n is None:
+        q = _q_shared(params, dtv)  # (9,) shared by all IMUs
+    else:
+        q = q_rate * dtv[:, None] * np.where(np.arange(9) < 3, dtv[:, None], 1.0)
     Pf = P.reshape(n, 81)
     Pf[:, ::10] += q
 
@@ -340,9 +394,9 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     Zt = np.empty((n, 5, 9))
 
     # 2. gravity observation R (a - b_acc) = (0, 0, g), gated on the raw magnitude.
-    a_norm2 = np.einsum("ij,ij->i", acc_S, acc_S)
+    a_norm2 = (acc_S * acc_S).sum(1)
     gate_a = (np.abs(np.sqrt(a_norm2) - params.gravity) < params.eps_acc).astype(float)
-    v = np.einsum("nij,nj->ni", R, acc_S - st.b_acc)  # estimated up * g, in G
+    v = (R @ (acc_S - st.b_acc)[:, :, None])[:, :, 0]  # estimated up * g, in G
     H = np.empty((n, 3, 6))  # H = [-[v]x, -R, 0]; the zero block is left out
     H[:, :, 0:3] = _skew(-v)
     H[:, :, 3:6] = -R
@@ -356,11 +410,11 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     if params.acc_robust_chi2 > 0:
         # Robust (Huber-like) weighting: an innovation far outside its covariance (linear
         # acceleration that happens to keep |a| near g) has its noise inflated by d2 / chi2.
-        d2 = np.einsum("ni,nij,nj->n", r, Sinv, r)
+        d2 = (r * (Sinv @ r[:, :, None])[:, :, 0]).sum(1)
         gate_a = gate_a * np.sqrt(np.minimum(1.0, params.acc_robust_chi2 / np.maximum(d2, 1e-300)))
     Kt = Wt[:, 0:3, :]
     np.matmul(Sinv * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
-    dx = np.einsum("nki,nk->ni", Kt, r)
+    dx = (r[:, None, :] @ Kt)[:, 0]
     R = _exp(dx[:, 0:3]) @ R
     st.b_acc += dx[:, 3:6]
     st.b_gyr += dx[:, 6:9]
@@ -369,7 +423,7 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     # the covariance after the gravity update, whose row 2 is c = (P - K H P)[2].
     if mag_S is not None:
         use_m = use_mag if mag_allowed is None else (use_mag & mag_allowed)
-        n_G = np.einsum("nij,nj->ni", R, mag_S)
+        n_G = (R @ mag_S[:, :, None])[:, :, 0]
         nh2 = n_G[:, 0] ** 2 + n_G[:, 1] ** 2
         use_m = use_m & (nh2 > 1e-6)
         psi = np.arctan2(n_G[:, 1], n_G[:, 0])  # 0 when yaw is right
@@ -381,17 +435,15 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
         h[:, 0] = -n_G[:, 0] * n_G[:, 2] / nh2s
         h[:, 1] = -n_G[:, 1] * n_G[:, 2] / nh2s
         h[:, 2] = 1.0
-        Ph = np.einsum("nij,nj->ni", P[:, :, 0:3], h)
-        HPh = np.einsum("nkj,nj->nk", HP[:, :, 0:3], h)
-        c = Ph - np.einsum("nki,nk->ni", Kt, HPh)  # (P - K H P) h
-        s = np.einsum("ni,ni->n", c[:, 0:3], h) + params.mag_noise**2 / nh2s
+        Ph = (P[:, :, 0:3] @ h[:, :, None])[:, :, 0]
+        HPh = (HP[:, :, 0:3] @ h[:, :, None])[:, :, 0]
+        c = Ph - (HPh[:, None, :] @ Kt)[:, 0]  # (P - K H P) h
+        s = (c[:, 0:3] * h).sum(1) + params.mag_noise**2 / nh2s
         Km = Wt[:, 3, :]
         np.multiply(c, _YAW_ONLY * (use_m / s)[:, None], out=Km)
         dxm = Km * (-psi)[:, None]  # innovation 0 - psi
         # Exact rotation about G's z by the yaw correction: roll and pitch are untouched.
-        cz, sz = np.cos(dxm[:, 2:3]), np.sin(dxm[:, 2:3])
-        R0, R1 = R[:, 0, :], R[:, 1, :]
-        R = np.stack([cz * R0 - sz * R1, sz * R0 + cz * R1, R[:, 2, :]], axis=1)
+        R = _rot_z_stack(dxm[:, 2]) @ R
         st.b_acc += dxm[:, 3:6]
         st.b_gyr += dxm[:, 6:9]
         # Joseph form for the yaw-only gain: P -= Km u^T + u Km^T, u = c - s Km / 2.
@@ -410,7 +462,7 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
         P += P.transpose(0, 2, 1)
         P *= 0.5
     st.R_GS = R
-    return finite & st.initialised, mag_used
+    return valid, mag_used
 
 
 class ESKF:

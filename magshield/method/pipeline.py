@@ -100,8 +100,8 @@ def _global_readings(R_GS: np.ndarray, acc_S: np.ndarray, gyr_S: np.ndarray, b_a
                      b_gyr: np.ndarray, R_SB: np.ndarray) -> tuple[np.ndarray, ...]:
     """R_GB, acc_G (gravity removed), gyr_G from R_GS (..., 3, 3) and raw (..., 3) samples."""
     R_GB = R_GS @ R_SB
-    acc_G = np.einsum("...ij,...j->...i", R_GS, acc_S - b_acc) + GRAVITY_W
-    gyr_G = np.einsum("...ij,...j->...i", R_GS, gyr_S - b_gyr)
+    acc_G = (R_GS @ (acc_S - b_acc)[..., None])[..., 0] + GRAVITY_W
+    gyr_G = (R_GS @ (gyr_S - b_gyr)[..., None])[..., 0]
     return R_GB, acc_G, gyr_G
 
 

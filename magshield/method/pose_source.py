@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 
 from ..constants import IMU_JOINTS, IMU_NAMES, NUM_IMUS, NUM_JOINTS, ROOT_INDEX, SMPL_JOINT_NAMES
-from ..rotations import matrix_to_quat, quat_to_matrix
 from ..skeleton import Skeleton, default_skeleton
 
 __all__ = [
@@ -76,13 +75,45 @@ def skeleton_from_meta(meta: dict[str, Any] | None) -> Skeleton:
     return default_skeleton()
 
 
+# [R_rel flattened] @ _TRV -> (trace, 2 w v): the relative rotation's quaternion, scaled.
+_TRV = np.zeros((9, 4))
+_TRV[[0, 4, 8], 0] = 1.0
+_TRV[7, 1], _TRV[5, 1] = 1.0, -1.0
+_TRV[2, 2], _TRV[6, 2] = 1.0, -1.0
+_TRV[3, 3], _TRV[1, 3] = 1.0, -1.0
+# (u u^T).reshape(16) @ _Q2R = |u|^2 R(u / |u|) for quaternions u = (w, x, y, z).
+_Q2R = np.zeros((16, 9))
+for _ij, _terms in enumerate((
+        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)),
+        ((1, 3, 2), (0, 2, 2)), ((1, 2, 2), (0, 3, 2)),
+        ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)),
+        ((2, 3, 2), (0, 1, -2)), ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)),
+        ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):
+    for _a, _b, _c in _terms:
+        _Q2R[4 * _a + _b, _ij] += _c
+
+
 def half_way_bones(R_GB: np.ndarray) -> np.ndarray:
-    """The rule's 5 half-way bones (neck, upper arms, thighs) (..., 5, 3, 3): slerp 0.5 to root."""
-    q = matrix_to_quat(R_GB)
-    q_root = q[..., ROOT_INDEX : ROOT_INDEX + 1, :]
-    q_o = q[..., _MID_IDX, :]
-    sign = np.where(np.sum(q_root * q_o, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    return quat_to_matrix(q_root + sign * q_o)  # normalised inside: the slerp midpoint
+    """The rule's 5 half-way bones (neck, upper arms, thighs) (..., 5, 3, 3): slerp 0.5 to root.
+
+    Closed form: with ``R_rel = R_root^T R_other = q = (w, v)``, the half-way relative rotation
+    is ``normalize(q + 1) ~ (4w^2 + 4w, 4w v) = (1 + tr + 2 sqrt(1 + tr), vee(R_rel - R_rel^T))``
+    (no division; relative angles near 180 deg, where it degenerates, keep the other bone).
+    """
+    R_GB = np.asarray(R_GB, float)
+    R_root = R_GB[..., ROOT_INDEX : ROOT_INDEX + 1, :, :]
+    R_o = R_GB[..., _MID_IDX, :, :]
+    R_rel = np.swapaxes(R_root, -1, -2) @ R_o
+    lead = R_rel.shape[:-2]
+    tv = R_rel.reshape(*lead, 9) @ _TRV  # (..., 5, 4): trace, 2 w v * 2
+    u = tv.copy()
+    one_tr = np.maximum(1.0 + tv[..., 0], 0.0)
+    u[..., 0] = one_tr + 2.0 * np.sqrt(one_tr)
+    n2 = (u * u).sum(-1)
+    Rh = ((u[..., :, None] * u[..., None, :]).reshape(*lead, 16) @ _Q2R).reshape(*lead, 3, 3)
+    ok = n2 > 1e-12
+    Rh = np.where(ok[..., None, None], Rh / np.where(ok, n2, 1.0)[..., None, None], R_rel)
+    return R_root @ Rh
 
 
 class ImuPoseSource:
