@@ -203,6 +203,19 @@ def _exp(phi: np.ndarray) -> np.ndarray:
     return _quat_to_R(q)
 
 
+def _small_rotation(dtheta: np.ndarray) -> np.ndarray:
+    """Error injection ``R(normalize(1, dtheta / 2))`` for (N, 3) corrections -> (N, 3, 3).
+
+    The usual ESKF retraction (Sola 2017, small-angle quaternion): a rotation by
+    ``2 atan(|dtheta| / 2)`` about ``dtheta``, equal to Exp to third order and cheaper.
+    """
+    n = dtheta.shape[0]
+    u = np.empty((n, 4))
+    u[:, 0] = 1.0
+    u[:, 1:] = 0.5 * dtheta
+    return _quat_to_R(u) / (1.0 + 0.25 * (dtheta * dtheta).sum(1))[:, None, None]
+
+
 def _rot_z_stack(angle: np.ndarray) -> np.ndarray:
     """(N,) rad -> (N, 3, 3) rotations about z."""
     cs = np.stack([np.cos(angle), np.sin(angle)], axis=1)
@@ -415,7 +428,7 @@ def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.n
     Kt = Wt[:, 0:3, :]
     np.matmul(Sinv * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
     dx = (r[:, None, :] @ Kt)[:, 0]
-    R = _exp(dx[:, 0:3]) @ R
+    R = _small_rotation(dx[:, 0:3]) @ R
     st.b_acc += dx[:, 3:6]
     st.b_gyr += dx[:, 6:9]
 
