@@ -182,5 +182,5 @@ def test_flatten_and_bad_inputs():
         evaluate(rec.slice(0, 5), rd)
     with pytest.raises(MetricsError, match="true_R_WS"):
         evaluate(rec.raw(), rd)
-    with pytest.raises(ValueError, match="unknown metrics parameter"):
+    with pytest.raises(ValueError, match=r"metrics parameters: unknown key.*warmup"):
         MetricsParams.from_dict({"warmup": 1})

@@ -31,7 +31,7 @@ Example::
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -65,12 +65,15 @@ class MetricsParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> MetricsParams:
+        """From a config mapping (e.g. a suite's ``[metrics]`` table); unknown keys are refused."""
+        from ..config import from_mapping
+
         d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"unknown metrics parameter(s) {bad}; known: {sorted(known)}")
-        return cls(**{k: float(v) for k, v in d.items()})
+        try:
+            d = {k: float(v) for k, v in d.items()}
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"metrics parameters: every value must be a number ({e})") from None
+        return from_mapping(cls, d, what="metrics parameters")
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

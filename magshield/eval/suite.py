@@ -63,13 +63,9 @@ from typing import Any
 
 import numpy as np
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 from .. import readings as readings_mod
 from .. import recording as recording_mod
+from ..config import tomllib
 from ..readings import Readings
 from ..recording import Recording, save_npz_atomic
 from .metrics import MetricsParams, evaluate, flatten_metrics, orientation_errors, true_disturbed
