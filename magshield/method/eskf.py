@@ -41,6 +41,7 @@ so both give identical numbers.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -218,17 +219,25 @@ def _small_rotation(dtheta: np.ndarray) -> np.ndarray:
 
 def _rot_z_stack(angle: np.ndarray) -> np.ndarray:
     """(N,) rad -> (N, 3, 3) rotations about z."""
-    cs = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    cs = np.empty((angle.shape[0], 2))
+    np.cos(angle, out=cs[:, 0])
+    np.sin(angle, out=cs[:, 1])
     return (cs @ _CS2R + _RZ1).reshape(angle.shape[0], 3, 3)
 
 
-def _inv3(S: np.ndarray) -> np.ndarray:
-    """Inverse of (N, 3, 3) matrices by the adjugate (callers guarantee det > 0)."""
+def _adj3(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Adjugate (N, 3, 3) and determinant (N,) of (N, 3, 3) matrices: ``inv = adj / det``."""
     s = S.reshape(S.shape[0], 9)
     g = s[:, _ADJ_IDX]  # (N, 4, 9)
     adj = g[:, 0] * g[:, 1] - g[:, 2] * g[:, 3]
     det = (s[:, 0:3] * adj[:, 0::3]).sum(1)
-    return (adj / det[:, None]).reshape(S.shape)
+    return adj.reshape(S.shape), det
+
+
+def _inv3(S: np.ndarray) -> np.ndarray:
+    """Inverse of (N, 3, 3) matrices by the adjugate (callers guarantee det > 0)."""
+    adj, det = _adj3(S)
+    return adj / det[:, None, None]
 
 
 def triad_R_GS(acc_S: np.ndarray, mag_S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -316,8 +325,8 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     """
     total = acc_S + gyr_S if mag_S is None else acc_S + gyr_S + mag_S  # NaN/inf propagate
     if st.all_initialised and np.isfinite(total).all():
-        return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, None, mag_allowed,
-                          np.ones(acc_S.shape[0], bool), np.ones(acc_S.shape[0], bool))
+        ones = np.ones(acc_S.shape[0], bool)
+        return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, None, mag_allowed, ones, ones)
     fin_a = np.isfinite(acc_S).all(1)
     fin_g = np.isfinite(gyr_S).all(1)
     fin_m = np.isfinite(mag_S).all(1) if mag_S is not None else np.ones_like(fin_a)
@@ -412,21 +421,21 @@ def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.n
     v = (R @ (acc_S - st.b_acc)[:, :, None])[:, :, 0]  # estimated up * g, in G
     H = np.empty((n, 3, 6))  # H = [-[v]x, -R, 0]; the zero block is left out
     H[:, :, 0:3] = _skew(-v)
-    H[:, :, 3:6] = -R
+    np.negative(R, out=H[:, :, 3:6])
     HP = Zt[:, 0:3, :]
     np.matmul(H, P[:, 0:6, :], out=HP)  # H P = (P H^T)^T, (N, 3, 9)
     S = HP[:, :, 0:6] @ H.transpose(0, 2, 1)
     S.reshape(n, 9)[:, ::4] += params.acc_noise**2
     r = -v
     r[:, 2] += params.gravity
-    Sinv = _inv3(S)
+    adj, det = _adj3(S)  # S^-1 = adj / det
     if params.acc_robust_chi2 > 0:
-        # Robust (Huber-like) weighting: an innovation far outside its covariance (linear
-        # acceleration that happens to keep |a| near g) has its noise inflated by d2 / chi2.
-        d2 = (r * (Sinv @ r[:, :, None])[:, :, 0]).sum(1)
+        # Robust (Huber) weighting: an innovation far outside its covariance (linear
+        # acceleration that happens to keep |a| near g) gets its gain scaled by sqrt(chi2 / d2).
+        d2 = (r * (adj @ r[:, :, None])[:, :, 0]).sum(1) / det
         gate_a = gate_a * np.sqrt(np.minimum(1.0, params.acc_robust_chi2 / np.maximum(d2, 1e-300)))
     Kt = Wt[:, 0:3, :]
-    np.matmul(Sinv * gate_a[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
+    np.matmul(adj * (gate_a / det)[:, None, None], HP, out=Kt)  # K^T = S^-1 H P (S symmetric)
     dx = (r[:, None, :] @ Kt)[:, 0]
     R = _small_rotation(dx[:, 0:3]) @ R
     st.b_acc += dx[:, 3:6]
@@ -437,31 +446,29 @@ def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.n
     if mag_S is not None:
         use_m = use_mag if mag_allowed is None else (use_mag & mag_allowed)
         n_G = (R @ mag_S[:, :, None])[:, :, 0]
-        nh2 = n_G[:, 0] ** 2 + n_G[:, 1] ** 2
+        n_h = n_G[:, 0:2]
+        nh2 = (n_h * n_h).sum(1)
         use_m = use_m & (nh2 > 1e-6)
         psi = np.arctan2(n_G[:, 1], n_G[:, 0])  # 0 when yaw is right
         # Linearised heading of the projected field: psi(Exp(dtheta) n) ~ psi - h . dtheta with
         # h = (-n_x n_z, -n_y n_z, n_h^2) / n_h^2: a tilt error leaks into the projected heading
         # (by tan(inclination)), so the innovation variance must carry it.
-        nh2s = np.maximum(nh2, 1e-6)
-        h = np.empty((n, 3))
-        h[:, 0] = -n_G[:, 0] * n_G[:, 2] / nh2s
-        h[:, 1] = -n_G[:, 1] * n_G[:, 2] / nh2s
-        h[:, 2] = 1.0
-        Ph = (P[:, :, 0:3] @ h[:, :, None])[:, :, 0]
-        HPh = (HP[:, :, 0:3] @ h[:, :, None])[:, :, 0]
-        c = Ph - (HPh[:, None, :] @ Kt)[:, 0]  # (P - K H P) h
-        s = (c[:, 0:3] * h).sum(1) + params.mag_noise**2 / nh2s
+        inv_nh2 = 1.0 / np.maximum(nh2, 1e-6)
+        h = np.empty((n, 3, 1))
+        h[:, 0:2, 0] = n_h * (-n_G[:, 2] * inv_nh2)[:, None]
+        h[:, 2, 0] = 1.0
+        HPh = (HP[:, :, 0:3] @ h)[:, :, 0]
+        c = (P[:, :, 0:3] @ h)[:, :, 0] - (HPh[:, None, :] @ Kt)[:, 0]  # (P - K H P) h
+        s = (c[:, 0:3] * h[:, :, 0]).sum(1) + params.mag_noise**2 * inv_nh2
         Km = Wt[:, 3, :]
         np.multiply(c, _YAW_ONLY * (use_m / s)[:, None], out=Km)
-        dxm = Km * (-psi)[:, None]  # innovation 0 - psi
         # Exact rotation about G's z by the yaw correction: roll and pitch are untouched.
-        R = _rot_z_stack(dxm[:, 2]) @ R
-        st.b_acc += dxm[:, 3:6]
-        st.b_gyr += dxm[:, 6:9]
+        R = _rot_z_stack(-psi * Km[:, 2]) @ R
+        st.b_gyr -= Km[:, 6:9] * psi[:, None]  # innovation 0 - psi (acc-bias gain is zero)
         # Joseph form for the yaw-only gain: P -= Km u^T + u Km^T, u = c - s Km / 2.
-        np.subtract(c, (0.5 * s)[:, None] * Km, out=Wt[:, 4, :])
-        Zt[:, 3, :] = Wt[:, 4, :]
+        u = Wt[:, 4, :]
+        np.subtract(c, (0.5 * s)[:, None] * Km, out=u)
+        Zt[:, 3, :] = u
         Zt[:, 4, :] = Km
         mag_used = use_m
         P -= Wt.transpose(0, 2, 1) @ Zt
@@ -527,7 +534,7 @@ class ESKF:
             if t is None:
                 raise ESKFInputError("step needs t (timestamp) or dt")
             t = float(t)
-            if not np.isfinite(t):
+            if not math.isfinite(t):
                 raise ESKFInputError(f"timestamp t = {t} is not finite")
             if st.t_last is None:
                 dt = 0.0
