@@ -58,8 +58,12 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("out") / suite.name
     result = run_suite(suite, out, workers=args.workers, cache_dir=args.cache,
                        show_progress=None if not args.quiet else False)
-    command = "magshield bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
-        if len(sys.argv) > 2 else f"magshield bench {args.suite}"
+    parts = ["magshield", "bench", args.suite, "--out", str(out)]
+    if args.workers is not None:
+        parts += ["--workers", str(args.workers)]
+    if args.cache is not None:
+        parts += ["--cache", str(args.cache)]
+    command = " ".join(shlex.quote(p) for p in parts)
     paths = write_outputs(result, out, command=command)
     if args.rrd is not None:
         write_rrds(result, args.rrd)

@@ -90,8 +90,13 @@ def run(args: argparse.Namespace) -> int:
         for msg in result.errors.values():
             print(f"magshield demo: the simulation {msg}", file=sys.stderr)
         return 1
-    command = "magshield demo " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    write_outputs(result, out, command=command.strip())
+    parts = ["magshield", "demo", "--out", str(out), "--scene", args.scene, "--sensor",
+             args.sensor, "--seed", str(args.seed), "--methods", ",".join(methods)]
+    if args.clip is not None:
+        parts += ["--clip", args.clip]
+    if args.duration is not None:
+        parts += ["--duration", f"{args.duration:g}"]
+    write_outputs(result, out, command=" ".join(shlex.quote(p) for p in parts))
     ok = [r for r in result.rows if r["status"] == "ok"]
     cols = ["heading_rmse_deg", "heading_rmse_dist_deg", "heading_rmse_undist_deg",
             "heading_max_deg", "leaf_root_yaw_mae_deg", "bone_total_mean_deg",
