@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import from_mapping
 from ..constants import EPS_ACC_MPS2, GRAVITY_MPS2
 
 __all__ = [
@@ -132,13 +133,9 @@ ESKF_PRESETS: dict[str, dict[str, float]] = {
 
 
 def params_from_config(cls: type, d: Mapping[str, Any] | None):
-    """Dataclass ``cls`` from a mapping; an unknown key raises ``ValueError`` naming it."""
-    d = dict(d or {})
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(d) - known)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown parameter(s) {unknown}; known: {sorted(known)}")
-    return cls(**d)
+    """Dataclass ``cls`` from a mapping (:func:`magshield.config.from_mapping`: unknown keys raise
+    ``ValueError`` naming them)."""
+    return from_mapping(cls, d)
 
 
 # ---- closed-form helpers on (N, 3) / (N, 3, 3) stacks ------------------------------------------

@@ -18,9 +18,7 @@ file with optional tables [eskf] and [detector] (flat keys go where they belong)
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -39,28 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_params(text: str | None) -> dict | None:
-    """--params: JSON text or a path to .json/.toml; errors name the file or the text."""
-    if text is None:
-        return None
-    path = Path(text)
-    if path.suffix.lower() in (".toml", ".json") or path.exists():
-        if not path.exists():
-            raise ValueError(f"--params: no such file {path}")
-        if path.suffix.lower() == ".toml":
-            import tomllib
+    """--params: inline JSON or a .toml / .json file (:func:`magshield.config.parse_config_arg`)."""
+    from magshield.config import parse_config_arg
 
-            try:
-                return tomllib.loads(path.read_text())
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"--params: {path} is not valid TOML: {e}") from None
-        text = path.read_text()
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--params: not valid JSON ({e}): {text[:80]!r}") from None
+    d = parse_config_arg(text)
     if not isinstance(d, dict):
-        raise ValueError(f"--params must be a JSON object, got {type(d).__name__}")
-    return d
+        raise ValueError(f"--params must be a JSON object / TOML table, got {type(d).__name__}")
+    return d or None
 
 
 def run(args: argparse.Namespace) -> int:
