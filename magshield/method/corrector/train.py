@@ -11,7 +11,9 @@ bfloat16 autocast on CPU when ``bf16`` (AMX / AVX-512 BF16 CPUs train ~2.5x fast
 numpy and torch from ``seed``; ``threads`` torch threads (default 1).
 
 Validation figures (written into the checkpoint's ``metrics``): loss, mean |Delta| (what a zero
-prediction leaves), mean |Delta - Delta_pred| (what the network leaves), in degrees.
+prediction leaves), mean |Delta - Delta_pred| (what the network leaves), in degrees, every
+``eval_every`` steps; with ``keep_best`` the saved weights are those of the evaluation with the
+lowest validation loss (``metrics["kept_step"]``).
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class TrainConfig:
     #: ran 2-8x slower than one (barrier spinning); raise it on an idle machine.
     threads: int = 1
     bf16: bool = True
+    #: Save the weights of the evaluation with the lowest validation loss (early stopping).
+    keep_best: bool = True
     #: Stop early (and still save) after this many minutes; None = no limit.
     max_minutes: float | None = None
 
@@ -245,6 +249,7 @@ def train(
     history: list[dict[str, Any]] = []
     losses: list[float] = []
     step = 0
+    best: tuple[float, int, dict | None] = (float("inf"), 0, None)
     for step in range(1, cfg.steps + 1):
         net.train()
         idx = _windows(tr, rng, cfg.batch_size, L)[:, None] + np.arange(L)
@@ -266,18 +271,26 @@ def train(
                      "elapsed_s": round(elapsed, 1)}
             if va.num_sequences:
                 entry["val"] = evaluate(net, va, cfg.val_window, cfg.bf16)
+                if cfg.keep_best and entry["val"]["loss"] < best[0]:
+                    best = (entry["val"]["loss"], step,
+                            {k: v.detach().clone() for k, v in net.state_dict().items()})
             history.append(entry)
             log(json.dumps(entry))
         if over:
             log(f"time budget of {cfg.max_minutes} min reached at step {step}")
             break
+    kept_step = step
+    if best[2] is not None and best[1] != step:
+        net.load_state_dict(best[2])  # early stopping: the evaluation with the lowest val loss
+        kept_step = best[1]
+    val_kept = next((h.get("val") for h in history if h["step"] == kept_step), None)
     metrics = {
-        "steps": step, "train_seconds": round(time.perf_counter() - t0, 1),
+        "steps": step, "kept_step": kept_step, "train_seconds": round(time.perf_counter() - t0, 1),
         "train_frames": int(tr.offsets[-1]), "val_frames": int(va.offsets[-1]),
         "train_sequences": tr.num_sequences, "val_sequences": va.num_sequences,
         "first_loss": losses[0], "final_train_loss": float(np.mean(losses[-50:])),
         "history": history,
-        "val": history[-1].get("val") if history else None,
+        "val": val_kept,
         "val_clip_keys": sorted({str(m.get("clip_key", "")) for m in va.meta}),
     }
     info = dict(training_info or {})
