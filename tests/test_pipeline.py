@@ -155,3 +155,14 @@ def test_end_to_end_simulated_clean_clip():
     e = errors_deg(R_WG @ r.R_GS, rec.truth["true_R_WS"])
     assert np.sqrt(np.mean(e["heading"] ** 2)) < 3.0, np.sqrt(np.mean(e["heading"] ** 2))
     assert r.mag_used.mean() > 0.9
+
+
+def test_batch_of_recordings_equals_one_by_one_with_detector():
+    recs = [synthetic_recording(T=80, seed=s, disturb=True)[0] for s in (3, 4)]
+    stack = [np.stack([getattr(r, k) for r in recs]) for k in ("acc_S", "gyr_S", "mag_S")]
+    e, d = split_params({}, 3)
+    both = fuse_arrays(*stack, recs[0].t, eskf_params=e, detector_params=d)
+    for i, r in enumerate(recs):
+        one = fuse_arrays(r.acc_S, r.gyr_S, r.mag_S, r.t, eskf_params=e, detector_params=d)
+        np.testing.assert_allclose(both["R_GS"][i], one["R_GS"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(both["detector_flag"][i], one["detector_flag"])
