@@ -24,8 +24,15 @@ One step (:func:`eskf_step`), for each IMU with a finite sample:
    as a scalar heading measurement ``psi = atan2(n_y, n_x)`` with noise ``sigma_mag / |n_h|``
    (the vector noise seen as an angle) and its full linearisation (a tilt error shifts the
    projected heading by about tan(inclination) times itself, so that uncertainty enters the
-   innovation variance). Its gain is zeroed on roll and pitch (Joseph-form covariance update,
-   valid for any gain), so it corrects yaw (and, through the correlations, the biases) only.
+   innovation variance). Its gain is zeroed on roll, pitch and the accelerometer bias
+   (Joseph-form covariance update, valid for any gain), so it corrects yaw and, through the
+   correlations, the gyro bias only. (Letting it move the accelerometer bias through the
+   tilt-bias correlation while tilt is frozen made the biases run away at rest: 3 m/s^2 on real
+   BROAD data.)
+
+Injection: the gravity correction uses the small-angle quaternion retraction, the yaw correction
+an exact rotation about z. Deviations from the paper, all switchable: the robust gravity weight
+(``acc_robust_chi2``, 0 = off) and the ``robust`` preset (:data:`ESKF_PRESETS`).
 
 Bad input: a non-finite sensor sample is skipped and the frame flagged ``valid`` False; the
 IMU's other sensors of that frame are still used (a NaN accelerometer still lets the gyro
