@@ -206,3 +206,27 @@ def test_bad_timestamps_and_shapes_are_rejected_with_names():
         f.step(acc[1], gyr[1], mag[1], 1.0)
     with pytest.raises(ESKFInputError, match="acc_S"):
         f.step(acc[1, :3], gyr[1], mag[1], 2.0)
+
+
+def test_compiled_kernel_equals_numpy_step(monkeypatch):
+    from magshield.method.eskf import kernel_available
+
+    if not kernel_available():
+        pytest.skip("numba not installed: only the numpy step runs")
+    t, acc, gyr, mag, R = make_streams(T=300, M=6, seed=9, rate_std=1.5)
+    acc = acc + np.random.default_rng(1).normal(0, 1.0, acc.shape)  # exercise gates and weights
+    acc[40:43, 1] = np.nan
+    mag = mag.copy()
+    mag[60:70, 2] *= 1.4
+    gate = np.random.default_rng(2).random((300, 6)) > 0.2
+    outs = {}
+    for mode in ("1", "0"):  # numpy step, compiled step
+        monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", mode)
+        outs[mode] = (eskf_batch(acc, gyr, mag, t, mag_allowed=gate),
+                      eskf_batch(acc, gyr, None, t, params={"preset": "robust"}))
+    for a, b in zip(outs["1"], outs["0"], strict=True):
+        np.testing.assert_allclose(a["R_GS"], b["R_GS"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a["b_gyr"], b["b_gyr"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a["b_acc"], b["b_acc"], rtol=0, atol=1e-11)
+        np.testing.assert_array_equal(a["mag_used"], b["mag_used"])
+        np.testing.assert_array_equal(a["valid"], b["valid"])

@@ -41,14 +41,18 @@ zero-norm accelerometer or magnetometer samples fail their gates instead of divi
 timestamps must increase strictly (:class:`ESKFInputError` names the index otherwise: we reject
 rather than silently drop, because dropping would hide a broken recorder).
 
-Hot loop: closed forms and batched ``matmul`` on (N, 9, 9) stacks only; no ``np.linalg``, no
-per-IMU Python loop. The streaming object :class:`ESKF` and :func:`eskf_batch` call the same step,
-so both give identical numbers.
+Hot loop: the step's arithmetic runs in a compiled kernel (numba, hand-written closed forms for
+every 3x3 / 9x9 product, one IMU at a time, all IMUs and recordings of the frame in one call),
+or, without numba or with ``MAGSHIELD_ESKF_NUMPY=1``, in numpy on (N, 9, 9) stacks (batched
+``matmul`` and closed forms; no ``np.linalg``, no per-IMU Python loop). Both are the same
+algorithm operation for operation (tests: equal to 1e-12). The streaming object :class:`ESKF`
+and :func:`eskf_batch` call the same step, so both give identical numbers.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -60,7 +64,7 @@ from ..constants import EPS_ACC_MPS2, GRAVITY_MPS2
 
 __all__ = [
     "ESKFParams", "ESKFState", "ESKF", "ESKFInputError", "eskf_step", "eskf_batch",
-    "triad_R_GS", "params_from_config", "ESKF_PRESETS",
+    "triad_R_GS", "params_from_config", "ESKF_PRESETS", "kernel_available",
 ]
 
 
@@ -387,7 +391,33 @@ def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.n
                mag_S: np.ndarray | None, dt: float, dt_n: np.ndarray | None,
                mag_allowed: np.ndarray | None, use_mag: np.ndarray, valid: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
-    """Predict + gravity + magnetic update on clean inputs (unusable samples already zeroed)."""
+    """Predict + gravity + magnetic update on clean inputs (unusable samples already zeroed).
+
+    Runs the compiled kernel (:func:`_core_kernel`, numba) when available, else the numpy
+    code below; tests check that both give the same numbers (1e-12).
+    """
+    kernel = _get_kernel() if _use_kernel() else None
+    if kernel is not None:
+        R, mag_used = _core_kernel_call(kernel, st, params, acc_S, gyr_S, mag_S, dt, dt_n,
+                                        mag_allowed, use_mag)
+    else:
+        R, mag_used = _core_numpy(st, params, acc_S, gyr_S, mag_S, dt, dt_n, mag_allowed,
+                                  use_mag)
+    # Keep P symmetric against round-off (every 64 frames is plenty).
+    st.frames += 1
+    if st.frames % 64 == 0:
+        P = st.P
+        P += P.transpose(0, 2, 1)
+        P *= 0.5
+    st.R_GS = R
+    return valid, mag_used
+
+
+def _core_numpy(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.ndarray,
+                mag_S: np.ndarray | None, dt: float, dt_n: np.ndarray | None,
+                mag_allowed: np.ndarray | None, use_mag: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The step in numpy, vectorised over the N IMUs (reference and fallback)."""
     n = acc_S.shape[0]
     R, P = st.R_GS, st.P
 
@@ -480,13 +510,231 @@ def _eskf_core(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.n
         mag_used = np.zeros(n, bool)
         P -= Kt.transpose(0, 2, 1) @ HP
 
-    # Keep P symmetric against round-off (every 64 frames is plenty).
-    st.frames += 1
-    if st.frames % 64 == 0:
-        P += P.transpose(0, 2, 1)
-        P *= 0.5
-    st.R_GS = R
-    return valid, mag_used
+    return R, mag_used
+
+
+# ---- compiled kernel (numba): the same step, one IMU at a time in machine code -----------------
+
+_YAW_MASK_T = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+
+
+def _kernel_source(R_in, R_out, b_acc, b_gyr, P, acc, gyr, mag, has_mag, dt, allowed, use_mag,
+                   mag_used, g, eps_acc, var_acc, var_mag, chi2, q_g, q_ba, q_bg):
+    """Per-IMU ESKF step, operation for operation as :func:`_core_numpy` (see there)."""
+    n = acc.shape[0]
+    Rn = np.empty((3, 3))
+    E = np.empty((3, 3))
+    M = np.empty((3, 9))
+    H = np.empty((3, 6))
+    HP = np.empty((3, 9))
+    S = np.empty((3, 3))
+    adj = np.empty((3, 3))
+    Kt = np.empty((3, 9))
+    dx = np.empty(9)
+    c = np.empty(9)
+    Km = np.empty(9)
+    u = np.empty(9)
+    v = np.empty(3)
+    r = np.empty(3)
+    h = np.empty(3)
+    for k in range(n):
+        d = dt[k]
+        # -- predict: R <- R Exp((w - b) dt)
+        p0 = (gyr[k, 0] - b_gyr[k, 0]) * d
+        p1 = (gyr[k, 1] - b_gyr[k, 1]) * d
+        p2 = (gyr[k, 2] - b_gyr[k, 2]) * d
+        th = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        sh = np.sin(0.5 * th) / (th + (1.0 if th == 0.0 else 0.0))
+        qw, qx, qy, qz = np.cos(0.5 * th), p0 * sh, p1 * sh, p2 * sh
+        _q2r(qw, qx, qy, qz, 1.0, E)
+        for i in range(3):
+            for j in range(3):
+                Rn[i, j] = (R_in[k, i, 0] * E[0, j] + R_in[k, i, 1] * E[1, j]
+                            + R_in[k, i, 2] * E[2, j])
+        # -- covariance: M = Rdt P_w - Rdt P_ww Rdt^T / 2; P rows/cols theta -= M
+        for i in range(3):
+            for j in range(9):
+                M[i, j] = (Rn[i, 0] * d) * P[k, 6, j] + (Rn[i, 1] * d) * P[k, 7, j] \
+                    + (Rn[i, 2] * d) * P[k, 8, j]
+        for i in range(3):
+            for j in range(3):
+                t2 = M[i, 6] * (Rn[j, 0] * d) + M[i, 7] * (Rn[j, 1] * d) + M[i, 8] * (Rn[j, 2] * d)
+                E[i, j] = t2
+        for i in range(3):
+            for j in range(3):
+                M[i, j] -= 0.5 * E[i, j]
+        for i in range(3):
+            for j in range(9):
+                P[k, i, j] -= M[i, j]
+        for i in range(9):
+            for j in range(3):
+                P[k, i, j] -= M[j, i]
+        for i in range(3):
+            P[k, i, i] += q_g * d * d
+            P[k, 3 + i, 3 + i] += q_ba * d
+            P[k, 6 + i, 6 + i] += q_bg * d
+        # -- gravity observation
+        a0, a1, a2 = acc[k, 0], acc[k, 1], acc[k, 2]
+        gate = 1.0 if abs(np.sqrt(a0 * a0 + a1 * a1 + a2 * a2) - g) < eps_acc else 0.0
+        e0, e1, e2 = a0 - b_acc[k, 0], a1 - b_acc[k, 1], a2 - b_acc[k, 2]
+        for i in range(3):
+            v[i] = Rn[i, 0] * e0 + Rn[i, 1] * e1 + Rn[i, 2] * e2
+        # H = [skew(-v), -R]
+        H[0, 0], H[0, 1], H[0, 2] = 0.0, v[2], -v[1]
+        H[1, 0], H[1, 1], H[1, 2] = -v[2], 0.0, v[0]
+        H[2, 0], H[2, 1], H[2, 2] = v[1], -v[0], 0.0
+        for i in range(3):
+            for j in range(3):
+                H[i, 3 + j] = -Rn[i, j]
+        for i in range(3):
+            for j in range(9):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += H[i, m] * P[k, m, j]
+                HP[i, j] = acc_
+        for i in range(3):
+            for j in range(3):
+                acc_ = 0.0
+                for m in range(6):
+                    acc_ += HP[i, m] * H[j, m]
+                S[i, j] = acc_
+            S[i, i] += var_acc
+        r[0], r[1], r[2] = -v[0], -v[1], g - v[2]
+        for i in range(3):
+            for j in range(3):
+                adj[i, j] = S[(j + 1) % 3, (i + 1) % 3] * S[(j + 2) % 3, (i + 2) % 3] \
+                    - S[(j + 1) % 3, (i + 2) % 3] * S[(j + 2) % 3, (i + 1) % 3]
+        det = S[0, 0] * adj[0, 0] + S[0, 1] * adj[1, 0] + S[0, 2] * adj[2, 0]
+        if chi2 > 0:
+            d2 = 0.0
+            for i in range(3):
+                d2 += r[i] * (adj[i, 0] * r[0] + adj[i, 1] * r[1] + adj[i, 2] * r[2])
+            d2 /= det
+            gate = gate * np.sqrt(min(1.0, chi2 / max(d2, 1e-300)))
+        wd = gate / det
+        for i in range(3):
+            for j in range(9):
+                Kt[i, j] = (adj[i, 0] * wd) * HP[0, j] + (adj[i, 1] * wd) * HP[1, j] \
+                    + (adj[i, 2] * wd) * HP[2, j]
+        for j in range(9):
+            dx[j] = r[0] * Kt[0, j] + r[1] * Kt[1, j] + r[2] * Kt[2, j]
+        # small-angle quaternion retraction
+        x0, x1, x2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+        _q2r(1.0, x0, x1, x2, 1.0 + 0.25 * (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]), E)
+        for i in range(3):
+            for j in range(3):
+                R_out[k, i, j] = E[i, 0] * Rn[0, j] + E[i, 1] * Rn[1, j] + E[i, 2] * Rn[2, j]
+        for i in range(3):
+            b_acc[k, i] += dx[3 + i]
+            b_gyr[k, i] += dx[6 + i]
+        # -- magnetic observation (yaw-only gain, Joseph form)
+        um = False
+        if has_mag:
+            um = use_mag[k] and allowed[k]
+            m0, m1, m2 = mag[k, 0], mag[k, 1], mag[k, 2]
+            n0 = R_out[k, 0, 0] * m0 + R_out[k, 0, 1] * m1 + R_out[k, 0, 2] * m2
+            n1 = R_out[k, 1, 0] * m0 + R_out[k, 1, 1] * m1 + R_out[k, 1, 2] * m2
+            n2 = R_out[k, 2, 0] * m0 + R_out[k, 2, 1] * m1 + R_out[k, 2, 2] * m2
+            nh2 = n0 * n0 + n1 * n1
+            um = um and nh2 > 1e-6
+            psi = np.arctan2(n1, n0)
+            inv = 1.0 / max(nh2, 1e-6)
+            h[0], h[1], h[2] = n0 * (-n2 * inv), n1 * (-n2 * inv), 1.0
+            hp0 = HP[0, 0] * h[0] + HP[0, 1] * h[1] + HP[0, 2] * h[2]
+            hp1 = HP[1, 0] * h[0] + HP[1, 1] * h[1] + HP[1, 2] * h[2]
+            hp2 = HP[2, 0] * h[0] + HP[2, 1] * h[1] + HP[2, 2] * h[2]
+            for i in range(9):
+                c[i] = (P[k, i, 0] * h[0] + P[k, i, 1] * h[1] + P[k, i, 2] * h[2]) \
+                    - (hp0 * Kt[0, i] + hp1 * Kt[1, i] + hp2 * Kt[2, i])
+            s_ = c[0] * h[0] + c[1] * h[1] + c[2] * h[2] + var_mag * inv
+            f = (1.0 if um else 0.0) / s_
+            for i in range(9):
+                Km[i] = c[i] * (_YAW_MASK_T[i] * f)
+                u[i] = c[i] - (0.5 * s_) * Km[i]
+            ang = -psi * Km[2]
+            cz, sz = np.cos(ang), np.sin(ang)
+            for j in range(3):
+                r0, r1 = R_out[k, 0, j], R_out[k, 1, j]
+                R_out[k, 0, j] = cz * r0 - sz * r1
+                R_out[k, 1, j] = sz * r0 + cz * r1
+            for i in range(3):
+                b_gyr[k, i] -= Km[6 + i] * psi
+            for i in range(9):
+                for j in range(9):
+                    P[k, i, j] -= (Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
+                                   + Km[i] * u[j]) + u[i] * Km[j]
+        else:
+            for i in range(9):
+                for j in range(9):
+                    P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
+        mag_used[k] = um
+
+
+def _q2r_source(w, x, y, z, norm2, out):
+    """out = R(q) for q = (w, x, y, z) of squared norm ``norm2`` (divides by it)."""
+    out[0, 0] = (w * w + x * x - y * y - z * z) / norm2
+    out[0, 1] = 2.0 * (x * y - w * z) / norm2
+    out[0, 2] = 2.0 * (x * z + w * y) / norm2
+    out[1, 0] = 2.0 * (x * y + w * z) / norm2
+    out[1, 1] = (w * w - x * x + y * y - z * z) / norm2
+    out[1, 2] = 2.0 * (y * z - w * x) / norm2
+    out[2, 0] = 2.0 * (x * z - w * y) / norm2
+    out[2, 1] = 2.0 * (y * z + w * x) / norm2
+    out[2, 2] = (w * w - x * x - y * y + z * z) / norm2
+
+
+def _build_kernel():
+    """Compile the kernel with numba if it is installed (cached on disk); None otherwise."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    global _q2r
+    _q2r = numba.njit(cache=True, inline="always")(_q2r_source)
+    return numba.njit(cache=True)(_kernel_source)
+
+
+_q2r = _q2r_source
+_KERNEL: Callable | None = None
+_KERNEL_TRIED = False
+
+
+def _get_kernel() -> Callable | None:
+    """The compiled kernel, built on first use (importing numba costs ~0.3 s)."""
+    global _KERNEL, _KERNEL_TRIED
+    if not _KERNEL_TRIED:
+        _KERNEL_TRIED = True
+        _KERNEL = _build_kernel()
+    return _KERNEL
+
+
+def kernel_available() -> bool:
+    """True when the compiled (numba) step is in use."""
+    return _use_kernel() and _get_kernel() is not None
+
+
+def _use_kernel() -> bool:
+    """``MAGSHIELD_ESKF_NUMPY=1`` forces the numpy step (tests compare the two)."""
+    return os.environ.get("MAGSHIELD_ESKF_NUMPY", "") in ("", "0")
+
+
+def _core_kernel_call(kernel: Callable, st: ESKFState, params: ESKFParams, acc_S: np.ndarray,
+                      gyr_S: np.ndarray, mag_S: np.ndarray | None, dt: float,
+                      dt_n: np.ndarray | None, mag_allowed: np.ndarray | None, use_mag: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    n = acc_S.shape[0]
+    R_out = np.empty((n, 3, 3))
+    used = np.empty(n, bool)
+    dts = np.full(n, float(dt)) if dt_n is None else np.ascontiguousarray(dt_n, dtype=float)
+    has_mag = mag_S is not None
+    mag = np.ascontiguousarray(mag_S) if has_mag else np.zeros((n, 3))
+    allowed = np.ones(n, bool) if mag_allowed is None else np.ascontiguousarray(mag_allowed)
+    kernel(np.ascontiguousarray(st.R_GS), R_out, st.b_acc, st.b_gyr, st.P,
+            np.ascontiguousarray(acc_S), np.ascontiguousarray(gyr_S), mag, has_mag, dts, allowed,
+            np.ascontiguousarray(use_mag), used, params.gravity, params.eps_acc,
+            params.acc_noise**2, params.mag_noise**2, params.acc_robust_chi2,
+            params.gyr_noise**2, params.acc_bias_walk**2, params.gyr_bias_walk**2)
+    return R_out, used if has_mag else np.zeros(n, bool)
 
 
 class ESKF:
