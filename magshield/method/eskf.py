@@ -132,14 +132,15 @@ class ESKFParams:
 
 
 #: Named parameter sets. ``paper``: the official release's noise figures (the defaults).
-#: ``robust``: tuned on real data (BROAD, 285 Hz, the 9 undisturbed trials: in-sample) and checked
-#: on simulated walking / jogging / gestures / squats at 100 Hz, where it also beats ``paper``:
+#: ``robust``: tuned on real data (BROAD, 285 Hz, a 72-point grid on the 9 undisturbed trials: so
+#: its BROAD figures are in-sample) and checked on simulated walking (office scene) / jogging /
+#: gestures / squats at 100 Hz, where it also beats ``paper`` by far:
 #: trust the magnetometer and accelerometer less, gate gravity tighter, no accelerometer bias
 #: (it soaks up sustained linear acceleration), a nearly constant gyro bias.
 ESKF_PRESETS: dict[str, dict[str, float]] = {
     "paper": {},
-    "robust": {"acc_noise": 1.0, "mag_noise": 0.3, "eps_acc": 0.2, "acc_bias_walk": 0.0,
-               "init_acc_bias_std": 0.0, "gyr_bias_walk": 1e-6, "init_gyr_bias_std": 5e-4},
+    "robust": {"acc_noise": 0.5, "mag_noise": 0.2, "eps_acc": 0.15, "acc_bias_walk": 0.0,
+               "init_acc_bias_std": 0.0, "gyr_bias_walk": 1e-6, "init_gyr_bias_std": 1e-3},
 }
 
 
