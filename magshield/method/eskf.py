@@ -87,10 +87,11 @@ class ESKFParams:
     init_acc_bias_std: m/s^2; init_gyr_bias_std: rad/s.
     acc_robust_chi2: robust weighting of the gravity observation (not in the paper; 0 = off):
         an innovation with Mahalanobis distance d^2 > acc_robust_chi2 gets its gain scaled by
-        acc_robust_chi2 / d^2. Body segments often pass the ``| |a| - g |`` gate with tens of
-        degrees of linear-acceleration direction error; with the paper's confident 0.05 m/s^2
-        noise those samples otherwise corrupt tilt and gyro bias (simulated jogging: heading
-        RMSE 35 deg without, 5 deg with it).
+        sqrt(acc_robust_chi2 / d^2) (Huber: its pull is bounded, never zero, so no lock-out).
+        Body segments often pass the ``| |a| - g |`` gate with tens of degrees of
+        linear-acceleration direction error; with the paper's confident 0.05 m/s^2 noise those
+        samples otherwise corrupt tilt and gyro bias (simulated jogging: heading RMSE of tens of
+        degrees without it, a few degrees with it).
     """
 
     acc_noise: float = 5e-2
