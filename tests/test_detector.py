@@ -5,7 +5,13 @@ import pytest
 
 from magshield import rotations as rot
 from magshield.constants import IMU_JOINTS, IMU_NAMES
-from magshield.method.detector import DetectorParams, detect, nearest_neighbours, norm_ok
+from magshield.method.detector import (
+    DetectorParams,
+    detect,
+    detect_from_ok,
+    nearest_neighbours,
+    norm_ok,
+)
 from magshield.method.pose_source import (
     ImuPoseSource,
     TruthPoseSource,
@@ -118,3 +124,16 @@ def test_half_way_bones_are_the_slerp_midpoint():
     others = [IMU_NAMES.index(n) for n in ("head", "larm", "rarm", "lleg", "rleg")]
     expect = rot.quat_to_matrix(rot.quat_slerp(q[:, [5]], q[:, others], 0.5))
     np.testing.assert_allclose(mid, expect, atol=1e-12)
+
+
+def test_compiled_pose_flags_equal_numpy(monkeypatch):
+    rng = np.random.default_rng(6)
+    R_GB = rot.exp_so3(rng.normal(0, 1.5, (300, 6, 3)))
+    ok = rng.random((300, 6)) > 0.3
+    src = ImuPoseSource(calib_p_B=rng.normal(0, 0.05, (6, 3)))
+    fast = src.flags(R_GB, ok, 3)
+    monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", "1")
+    slow = src.flags(R_GB, ok, 3)
+    np.testing.assert_array_equal(fast, slow)
+    np.testing.assert_array_equal(slow, detect_from_ok(ok, src.positions_from_bones(R_GB), 3))
+    assert (~slow).sum() > (~ok).sum()  # neighbours' disturbances spread

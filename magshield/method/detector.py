@@ -20,7 +20,7 @@ import numpy as np
 from ..constants import DETECTOR_K, EPS_MAG
 from .eskf import params_from_config
 
-__all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect"]
+__all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect", "detect_from_ok"]
 
 _DIAG = {m: np.arange(m) for m in range(1, 33)}
 
@@ -82,7 +82,12 @@ def detect(mag_S: np.ndarray, p_prev: np.ndarray | None = None,
     p_prev = np.asarray(p_prev, float)
     if p_prev.shape != np.shape(mag_S):
         raise ValueError(f"p_prev has shape {p_prev.shape}, expected {np.shape(mag_S)} like mag_S")
-    nbr = nearest_neighbours(p_prev, params.k)  # (..., M, k)
+    return detect_from_ok(ok, p_prev, params.k)
+
+
+def detect_from_ok(ok: np.ndarray, p_prev: np.ndarray, k: int) -> np.ndarray:
+    """Eq. 1 from per-IMU norm flags ``ok`` (..., M) and positions (..., M, 3): (..., M) bool."""
+    nbr = nearest_neighbours(p_prev, k)  # (..., M, k)
     M = ok.shape[-1]
     if ok.ndim == 1:
         return ok[nbr].all(axis=-1)

@@ -133,8 +133,11 @@ class FusionStream:
 
     def flags(self, mag_S: np.ndarray, k: int, prev: FrameReadings | None) -> np.ndarray:
         """The detector's flags for frame k from the previous frame's readings."""
+        ok = norm_ok(mag_S, self.detector_params.eps_m)
         if self.pose is None or prev is None:
-            return norm_ok(mag_S, self.detector_params.eps_m)
+            return ok
+        if isinstance(self.pose, ImuPoseSource):
+            return self.pose.flags(prev.R_GB, ok, self.detector_params.k)
         return detect(mag_S, self.pose(k, prev), self.detector_params)
 
     def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
@@ -200,13 +203,13 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
                 else:
                     R_GS = filt.R_GS
                     if isinstance(pose, ImuPoseSource):
-                        prev = FrameReadings(R_GS=R_GS, R_GB=R_GS @ R_SB)
+                        f = pose.flags(R_GS @ R_SB, ok[..., k, :], detector_params.k)
                     else:
                         R_GB, acc_G, gyr_G = _global_readings(
                             R_GS, acc_S[..., k - 1, :, :], gyr_S[..., k - 1, :, :],
                             filt.b_acc, filt.b_gyr, R_SB)
                         prev = FrameReadings(R_GS=R_GS, R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G)
-                    f = detect(m_k, pose(k, prev), detector_params)
+                        f = detect(m_k, pose(k, prev), detector_params)
                 flags_out[k] = f
                 return f
     out = eskf_batch(acc_S, gyr_S, mag_S, t, params=eskf_params, R_GS0=R_GS0, mag_allowed=gate)

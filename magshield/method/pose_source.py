@@ -21,6 +21,7 @@ Forward kinematics is linear in the segment rotations, so positions are one matr
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,7 @@ import numpy as np
 
 from ..constants import IMU_JOINTS, IMU_NAMES, NUM_IMUS, NUM_JOINTS, ROOT_INDEX, SMPL_JOINT_NAMES
 from ..skeleton import Skeleton, default_skeleton
+from .detector import detect_from_ok
 
 __all__ = [
     "FrameReadings", "ImuPoseSource", "TruthPoseSource", "CallablePoseSource",
@@ -167,6 +169,119 @@ class ImuPoseSource:
 
     def __call__(self, frame_index: int, prev: FrameReadings) -> np.ndarray:
         return self.positions_from_bones(prev.R_GB)
+
+    def flags(self, R_GB: np.ndarray, ok: np.ndarray, k: int) -> np.ndarray:
+        """Pose-aware detector flags (..., 6) from the previous bones R_GB (..., 6, 3, 3) and this
+        frame's norm flags ``ok`` (..., 6): positions by the rule, then paper eq. 1.
+
+        One compiled kernel (numba) when available, else numpy (same result but at exact
+        distance ties, which differently rounded positions may break differently).
+        """
+        R_GB = np.asarray(R_GB, float)
+        kern = _get_flags_kernel()
+        if kern is None:
+            return detect_from_ok(ok, self.positions_from_bones(R_GB), k)
+        lead = ok.shape[:-1]
+        n = int(np.prod(lead, dtype=int))
+        out = np.empty(n * NUM_IMUS, bool).reshape(n, NUM_IMUS)
+        kern(np.ascontiguousarray(np.broadcast_to(R_GB, (*lead, NUM_IMUS, 3, 3))).reshape(
+            n, NUM_IMUS, 3, 3), self.C_imus, np.ascontiguousarray(ok).reshape(n, NUM_IMUS),
+            int(k), out)
+        return out.reshape(ok.shape)
+
+
+def _flags_kernel_source(R_GB, C, ok, k, out):
+    """Per body: segment rotations by the rule, IMU positions, k nearest, eq. 1 (see ``flags``)."""
+    n = R_GB.shape[0]
+    nseg = C.shape[1]
+    segs = np.empty((nseg, 3, 3))
+    Rrel = np.empty((3, 3))
+    Rh = np.empty((3, 3))
+    p = np.empty((6, 3))
+    d2 = np.empty(6)
+    order = np.empty(6, np.int64)
+    for b in range(n):
+        for i in range(6):
+            for a in range(3):
+                for c in range(3):
+                    segs[i, a, c] = R_GB[b, i, a, c]
+        for m in range(5):
+            o = _MID_IDX_T[m]
+            for a in range(3):
+                for c in range(3):
+                    Rrel[a, c] = (R_GB[b, 5, 0, a] * R_GB[b, o, 0, c]
+                                  + R_GB[b, 5, 1, a] * R_GB[b, o, 1, c]
+                                  + R_GB[b, 5, 2, a] * R_GB[b, o, 2, c])
+            one_tr = max(1.0 + Rrel[0, 0] + Rrel[1, 1] + Rrel[2, 2], 0.0)
+            w = one_tr + 2.0 * np.sqrt(one_tr)
+            x = Rrel[2, 1] - Rrel[1, 2]
+            y = Rrel[0, 2] - Rrel[2, 0]
+            z = Rrel[1, 0] - Rrel[0, 1]
+            n2 = w * w + x * x + y * y + z * z
+            if n2 > 1e-12:
+                Rh[0, 0] = (w * w + x * x - y * y - z * z) / n2
+                Rh[0, 1] = 2.0 * (x * y - w * z) / n2
+                Rh[0, 2] = 2.0 * (x * z + w * y) / n2
+                Rh[1, 0] = 2.0 * (x * y + w * z) / n2
+                Rh[1, 1] = (w * w - x * x + y * y - z * z) / n2
+                Rh[1, 2] = 2.0 * (y * z - w * x) / n2
+                Rh[2, 0] = 2.0 * (x * z - w * y) / n2
+                Rh[2, 1] = 2.0 * (y * z + w * x) / n2
+                Rh[2, 2] = (w * w - x * x - y * y + z * z) / n2
+            else:
+                for a in range(3):
+                    for c in range(3):
+                        Rh[a, c] = Rrel[a, c]
+            for a in range(3):
+                for c in range(3):
+                    segs[6 + m, a, c] = (R_GB[b, 5, a, 0] * Rh[0, c] + R_GB[b, 5, a, 1] * Rh[1, c]
+                                         + R_GB[b, 5, a, 2] * Rh[2, c])
+        for i in range(6):
+            for a in range(3):
+                acc = 0.0
+                for s_ in range(nseg):
+                    acc += (segs[s_, a, 0] * C[i, s_, 0] + segs[s_, a, 1] * C[i, s_, 1]
+                            + segs[s_, a, 2] * C[i, s_, 2])
+                p[i, a] = acc
+        for i in range(6):
+            for j in range(6):
+                dd = ((p[i, 0] - p[j, 0]) ** 2 + (p[i, 1] - p[j, 1]) ** 2
+                      + (p[i, 2] - p[j, 2]) ** 2)
+                d2[j] = dd if dd == dd else np.inf
+                order[j] = j
+            d2[i] = -1.0
+            # stable insertion sort of the 6 distances (ties: lower index first)
+            for a in range(1, 6):
+                j = a
+                while j > 0 and d2[order[j - 1]] > d2[order[j]]:
+                    t = order[j - 1]
+                    order[j - 1] = order[j]
+                    order[j] = t
+                    j -= 1
+            f = True
+            for a in range(k):
+                f = f and ok[b, order[a]]
+            out[b, i] = f
+
+
+_MID_IDX_T = tuple(int(i) for i in _MID_IDX)
+_FLAGS_KERNEL = None
+_FLAGS_TRIED = False
+
+
+def _get_flags_kernel():
+    """The compiled flags kernel (numba, built on first use), or None (numpy fallback)."""
+    global _FLAGS_KERNEL, _FLAGS_TRIED
+    if os.environ.get("MAGSHIELD_ESKF_NUMPY", "") not in ("", "0"):
+        return None
+    if not _FLAGS_TRIED:
+        _FLAGS_TRIED = True
+        try:
+            import numba
+        except ImportError:
+            return None
+        _FLAGS_KERNEL = numba.njit(cache=True)(_flags_kernel_source)
+    return _FLAGS_KERNEL
 
 
 class TruthPoseSource:
