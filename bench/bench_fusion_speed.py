@@ -1,9 +1,11 @@
 """Fusion speed: batch IMU-samples/s and streaming microseconds per 6-IMU frame, with VQF.
 
 Batch: our ESKF runs B recordings x 6 IMUs as one (B*6)-wide state, vectorised per time step
-(``eskf_batch`` / ``fuse_arrays``; one Python-level loop over time, numpy over IMUs and
-recordings). VQF (``vqf``, C++) runs ``VQF.updateBatch`` per IMU stream and ``offlineVQF``, in
-the same run on the same streams. Streaming: ``FusionStream.step`` for one body (norm detector,
+(``eskf_batch`` / ``fuse_arrays``; one Python-level loop over time; each step is one call of the
+compiled per-IMU kernel (numba) over all B*6 IMUs, plus one call of the compiled imu-pose /
+k-nearest kernel for the detector; ``MAGSHIELD_ESKF_NUMPY=1`` measures the numpy step instead).
+VQF (``vqf``, C++) runs ``VQF.updateBatch`` per IMU stream and ``offlineVQF``, in the same run
+on the same streams. Streaming: ``FusionStream.step`` for one body (norm detector,
 k = 1, and the pose-aware detector, k = 3, with the ``imu`` pose source), and VQF's per-sample
 ``update`` from Python for comparison. Targets (issue 4): batch >= 1e6 IMU-samples/s on one core,
 streaming < 100 us per frame including the detector.
@@ -55,8 +57,14 @@ def main() -> None:
     ap.add_argument("--stream-frames", type=int, default=2000)
     args = ap.parse_args()
     T = args.frames
+    from magshield.method.eskf import kernel_available
+
     print(f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
-          f"cores allowed: {len(os.sched_getaffinity(0))}")
+          f"cores allowed: {len(os.sched_getaffinity(0))}, "
+          f"step: {'compiled kernel (numba)' if kernel_available() else 'numpy'}")
+    # Compile (or load the cached kernels) before timing.
+    t0, a0, g0, m0 = streams(1, 5)
+    fuse_arrays(a0[0], g0[0], m0[0], t0, detector_params=DetectorParams(k=3))
 
     # --- VQF on the same streams (one recording of 6 IMUs, longer for a stable figure) ----
     from vqf import VQF, offlineVQF
