@@ -25,7 +25,6 @@ import time
 import numpy as np
 
 from magshield.method.detector import DetectorParams
-from magshield.method.eskf import eskf_batch
 from magshield.method.pipeline import FusionStream, fuse_arrays
 
 
@@ -96,7 +95,7 @@ def main() -> None:
         t, acc, gyr, mag = streams(B, T, seed=B)
         n = B * T * 6
         data = (acc, gyr, mag, t)
-        e = n / best_of(lambda d=data: eskf_batch(*d), 2)
+        e = n / best_of(lambda d=data: fuse_arrays(*d, detector_params=DetectorParams(k=1)), 2)
         d = n / best_of(lambda d=data: fuse_arrays(*d, detector_params=DetectorParams(k=3)), 2)
         print(f"{B:6d} {e / 1e6:14.3f} {e / vqf_rate:7.2f} {d / 1e6:17.3f} {d / vqf_rate:7.2f}")
 

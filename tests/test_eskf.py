@@ -220,10 +220,13 @@ def test_compiled_kernel_equals_numpy_step(monkeypatch):
     mag[60:70, 2] *= 1.4
     gate = np.random.default_rng(2).random((300, 6)) > 0.2
     outs = {}
+    clean = np.nan_to_num(acc, nan=9.81)  # no NaN: eskf_batch runs the compiled time loop
     for mode in ("1", "0"):  # numpy step, compiled step
         monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", mode)
         outs[mode] = (eskf_batch(acc, gyr, mag, t, mag_allowed=gate),
-                      eskf_batch(acc, gyr, None, t, params={"preset": "robust"}))
+                      eskf_batch(acc, gyr, None, t, params={"preset": "robust"}),
+                      eskf_batch(clean, gyr, mag, t, mag_allowed=gate),
+                      eskf_batch(clean[None].repeat(2, 0), gyr[None].repeat(2, 0), None, t))
     for a, b in zip(outs["1"], outs["0"], strict=True):
         np.testing.assert_allclose(a["R_GS"], b["R_GS"], rtol=0, atol=1e-12)
         np.testing.assert_allclose(a["b_gyr"], b["b_gyr"], rtol=0, atol=1e-12)

@@ -685,18 +685,54 @@ def _q2r_source(w, x, y, z, norm2, out):
     out[2, 2] = (w * w - x * x - y * y + z * z) / norm2
 
 
+def _loop_source(R0, b_acc, b_gyr, P, A, G, Mg, has_mag, t, gate, use_gate, out_R, out_ba,
+                 out_bg, out_mu, frames, g, eps_acc, var_acc, var_mag, chi2, q_g, q_ba, q_bg):
+    """Frames 1..T-1 of :func:`eskf_batch` in compiled code: exactly the Python loop's sequence
+    (the same kernel per frame, the same symmetrisation every 64 frames), for clean inputs."""
+    T, N = A.shape[0], A.shape[1]
+    dts = np.empty(N)
+    allowed = np.ones(N, np.bool_)
+    use_mag = np.ones(N, np.bool_)
+    used = np.empty(N, np.bool_)
+    for k in range(1, T):
+        dts[:] = t[k] - t[k - 1]
+        if use_gate:
+            allowed[:] = gate[k]
+        R_in = out_R[k - 1] if k > 1 else R0
+        mk = Mg[k] if has_mag else Mg[0]
+        _kernel_jit(R_in, out_R[k], b_acc, b_gyr, P, A[k], G[k], mk, has_mag, dts, allowed,
+                    use_mag, used, g, eps_acc, var_acc, var_mag, chi2, q_g, q_ba, q_bg)
+        for i in range(N):
+            out_mu[k, i] = used[i] if has_mag else False
+        frames += 1
+        if frames % 64 == 0:
+            for n in range(N):
+                for i in range(9):
+                    for j in range(i + 1, 9):
+                        v = (P[n, i, j] + P[n, j, i]) * 0.5
+                        P[n, i, j] = v
+                        P[n, j, i] = v
+        out_ba[k] = b_acc
+        out_bg[k] = b_gyr
+    return frames
+
+
 def _build_kernel():
-    """Compile the kernel with numba if it is installed (cached on disk); None otherwise."""
+    """Compile the kernels with numba if it is installed (cached on disk); None otherwise."""
     try:
         import numba
     except ImportError:
         return None
-    global _q2r
+    global _q2r, _kernel_jit, _LOOP
     _q2r = numba.njit(cache=True, inline="always")(_q2r_source)
-    return numba.njit(cache=True)(_kernel_source)
+    _kernel_jit = numba.njit(cache=True)(_kernel_source)
+    _LOOP = numba.njit(cache=True)(_loop_source)
+    return _kernel_jit
 
 
 _q2r = _q2r_source
+_kernel_jit = _kernel_source
+_LOOP: Callable | None = None
 _KERNEL: Callable | None = None
 _KERNEL_TRIED = False
 
@@ -891,7 +927,12 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     out_bg = np.empty((T, N, 3))
     out_mu = np.empty((T, N), bool)
     out_v = np.empty((T, N), bool)
-    for k in range(T):
+    # With the compiled kernel, clean inputs and precomputed flags, frames 1.. run in one
+    # compiled loop: the same kernel and sequence as the Python loop below, without its overhead.
+    fast = (not callable(mag_allowed) and T > 1 and _use_kernel() and _get_kernel() is not None
+            and _LOOP is not None and bool(np.isfinite(A[1:]).all() and np.isfinite(G[1:]).all()
+                                           and (Mg is None or np.isfinite(Mg[1:]).all())))
+    for k in range(1 if fast else T):
         allowed = gate[k] if gate is not None else (
             mag_allowed(k, filt) if mag_allowed is not None else None)
         out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
@@ -902,6 +943,31 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
         out_bg[k] = st.b_gyr
         out_mu[k] = filt.last_mag_used
         out_v[k] = filt.last_valid
+
+    if fast and filt.state.all_initialised:
+        st, p = filt.state, filt.params
+        st.frames = _LOOP(
+            np.ascontiguousarray(st.R_GS), st.b_acc, st.b_gyr, st.P, A, G,
+            Mg if Mg is not None else np.zeros((1, N, 3)), Mg is not None, t,
+            gate.reshape(T, N) if gate is not None else np.ones((1, N), bool), gate is not None,
+            out_R, out_ba, out_bg, out_mu, st.frames, p.gravity, p.eps_acc, p.acc_noise**2,
+            p.mag_noise**2, p.acc_robust_chi2, p.gyr_noise**2, p.acc_bias_walk**2,
+            p.gyr_bias_walk**2)
+        out_v[1:] = True
+        st.R_GS = out_R[-1].copy()
+        st.t_last = float(t[-1])
+        filt.last_valid, filt.last_mag_used = out_v[-1].copy(), out_mu[-1].copy()
+    elif fast:  # not every IMU initialised on frame 0: the per-frame loop handles it
+        for k in range(1, T):
+            allowed = gate[k] if gate is not None else None
+            out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
+                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
+                                 mag_allowed=allowed).reshape(N, 3, 3)
+            st = filt.state
+            out_ba[k] = st.b_acc
+            out_bg[k] = st.b_gyr
+            out_mu[k] = filt.last_mag_used
+            out_v[k] = filt.last_valid
 
     def back(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         return np.moveaxis(x.reshape(T, *bshape, *tail), 0, len(lead))
