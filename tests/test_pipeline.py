@@ -166,3 +166,19 @@ def test_batch_of_recordings_equals_one_by_one_with_detector():
         one = fuse_arrays(r.acc_S, r.gyr_S, r.mag_S, r.t, eskf_params=e, detector_params=d)
         np.testing.assert_allclose(both["R_GS"][i], one["R_GS"], rtol=0, atol=1e-12)
         np.testing.assert_array_equal(both["detector_flag"][i], one["detector_flag"])
+
+
+def test_compiled_pose_aware_loop_equals_numpy_path(monkeypatch):
+    from magshield.method.eskf import kernel_available
+
+    if not kernel_available():
+        pytest.skip("numba not installed: only the numpy path runs")
+    rec, _ = synthetic_recording(T=200, seed=5, disturb=True)
+    e, d = split_params({}, 3)
+    fast = fuse_arrays(rec.acc_S, rec.gyr_S, rec.mag_S, rec.t, eskf_params=e, detector_params=d)
+    monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", "1")
+    slow = fuse_arrays(rec.acc_S, rec.gyr_S, rec.mag_S, rec.t, eskf_params=e, detector_params=d)
+    np.testing.assert_allclose(fast["R_GS"], slow["R_GS"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast["acc_G"], slow["acc_G"], rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(fast["detector_flag"], slow["detector_flag"])
+    np.testing.assert_array_equal(fast["mag_used"], slow["mag_used"])

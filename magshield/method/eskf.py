@@ -706,15 +706,20 @@ def _loop_source(R0, b_acc, b_gyr, P, A, G, Mg, has_mag, t, gate, use_gate, out_
             out_mu[k, i] = used[i] if has_mag else False
         frames += 1
         if frames % 64 == 0:
-            for n in range(N):
-                for i in range(9):
-                    for j in range(i + 1, 9):
-                        v = (P[n, i, j] + P[n, j, i]) * 0.5
-                        P[n, i, j] = v
-                        P[n, j, i] = v
+            _symmetrise(P)
         out_ba[k] = b_acc
         out_bg[k] = b_gyr
     return frames
+
+
+def _symmetrise_source(P):
+    """P <- (P + P^T) / 2 for (N, 9, 9), as the numpy step does it."""
+    for n in range(P.shape[0]):
+        for i in range(9):
+            for j in range(i + 1, 9):
+                v = (P[n, i, j] + P[n, j, i]) * 0.5
+                P[n, i, j] = v
+                P[n, j, i] = v
 
 
 def _build_kernel():
@@ -723,8 +728,9 @@ def _build_kernel():
         import numba
     except ImportError:
         return None
-    global _q2r, _kernel_jit, _LOOP
+    global _q2r, _kernel_jit, _LOOP, _symmetrise
     _q2r = numba.njit(cache=True, inline="always")(_q2r_source)
+    _symmetrise = numba.njit(cache=True)(_symmetrise_source)
     _kernel_jit = numba.njit(cache=True)(_kernel_source)
     _LOOP = numba.njit(cache=True)(_loop_source)
     return _kernel_jit
@@ -732,6 +738,7 @@ def _build_kernel():
 
 _q2r = _q2r_source
 _kernel_jit = _kernel_source
+_symmetrise = _symmetrise_source
 _LOOP: Callable | None = None
 _KERNEL: Callable | None = None
 _KERNEL_TRIED = False

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..constants import IMU_JOINTS, IMU_NAMES, NUM_IMUS, NUM_JOINTS, ROOT_INDEX, SMPL_JOINT_NAMES
 from ..skeleton import Skeleton, default_skeleton
+from . import eskf as _E
 from .detector import detect_from_ok
 
 __all__ = [
@@ -264,9 +265,58 @@ def _flags_kernel_source(R_GB, C, ok, k, out):
             out[b, i] = f
 
 
+def _pose_loop_source(R0, b_acc, b_gyr, P, A, G, Mg, t, ok_all, R_SB, C, kk, nb, out_R, out_ba,
+                      out_bg, out_mu, out_flags, frames, g, eps_acc, var_acc, var_mag, chi2, q_g,
+                      q_ba, q_bg):
+    """Frames 1..T-1 of the pose-aware fusion in compiled code, the Python loop's sequence:
+    bones of the previous frame -> flags (:func:`_flags_kernel_source`) -> the ESKF kernel."""
+    T, N = A.shape[0], A.shape[1]
+    dts = np.empty(N)
+    allowed = np.empty(N, np.bool_)
+    use_mag = np.ones(N, np.bool_)
+    used = np.empty(N, np.bool_)
+    RGB = np.empty((N, 3, 3))
+    for k in range(1, T):
+        R_prev = out_R[k - 1] if k > 1 else R0
+        for n in range(N):
+            i = n % 6
+            for a in range(3):
+                for c in range(3):
+                    RGB[n, a, c] = (R_prev[n, a, 0] * R_SB[i, 0, c]
+                                    + R_prev[n, a, 1] * R_SB[i, 1, c]
+                                    + R_prev[n, a, 2] * R_SB[i, 2, c])
+        _flags_jit(RGB.reshape(nb, 6, 3, 3), C, ok_all[k].reshape(nb, 6), kk,
+                   allowed.reshape(nb, 6))
+        out_flags[k] = allowed
+        dts[:] = t[k] - t[k - 1]
+        _E._kernel_jit(R_prev, out_R[k], b_acc, b_gyr, P, A[k], G[k], Mg[k], True, dts, allowed,
+                       use_mag, used, g, eps_acc, var_acc, var_mag, chi2, q_g, q_ba, q_bg)
+        out_mu[k] = used
+        frames += 1
+        if frames % 64 == 0:
+            _E._symmetrise(P)
+        out_ba[k] = b_acc
+        out_bg[k] = b_gyr
+    return frames
+
+
 _MID_IDX_T = tuple(int(i) for i in _MID_IDX)
 _FLAGS_KERNEL = None
 _FLAGS_TRIED = False
+_flags_jit = _flags_kernel_source
+_POSE_LOOP = None
+
+
+def pose_loop():
+    """The compiled pose-aware time loop, or None (no numba / numpy forced)."""
+    global _POSE_LOOP
+    if _get_flags_kernel() is None or _E._get_kernel() is None:
+        return None
+    if _POSE_LOOP is None:
+        import numba
+
+        _POSE_LOOP = numba.njit(cache=True)(_pose_loop_source)
+    return _POSE_LOOP
 
 
 def _get_flags_kernel():
@@ -280,7 +330,8 @@ def _get_flags_kernel():
             import numba
         except ImportError:
             return None
-        _FLAGS_KERNEL = numba.njit(cache=True)(_flags_kernel_source)
+        global _flags_jit
+        _FLAGS_KERNEL = _flags_jit = numba.njit(cache=True)(_flags_kernel_source)
     return _FLAGS_KERNEL
 
 
