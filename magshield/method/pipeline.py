@@ -24,6 +24,11 @@ R_GS @ R_SB`` (calibration ``calib_R_SB``, identity if absent), free acceleratio
 
 The method side never reads a ``true_`` key: the oracle pose source gets the true positions only
 when the caller passes ``pose_source=("truth", p_W)`` explicitly.
+
+Speed: with numba, each frame is one compiled ESKF kernel call over all IMUs (and recordings),
+and for clean inputs with the norm, truth or ``imu`` pose detector the whole time loop runs
+compiled (the same kernels in the same order as the Python loop; tests compare both and the
+numpy fallback, ``MAGSHIELD_ESKF_NUMPY=1``). Figures: ``bench/bench_fusion_speed.py``.
 """
 
 from __future__ import annotations
