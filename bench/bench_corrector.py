@@ -15,6 +15,7 @@ bfloat16 autocast), frames per second; synthesis frames/s per worker from a mani
 
   python bench/bench_corrector.py                                # shipped weights, full table
   python bench/bench_corrector.py --naive naive.pt --rooms 6     # with the ablation
+  python bench/bench_corrector.py --compare old=out/v2.pt         # any other checkpoint too
   python bench/bench_corrector.py --speed-only
   python bench/bench_corrector.py --synth-manifest data/synth_shipped/manifest.json
 """
@@ -131,6 +132,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--weights", default=None, help="checkpoint (default: shipped)")
     ap.add_argument("--naive", default=None, help="checkpoint of the naive-synthesis ablation")
+    ap.add_argument("--compare", action="append", default=[], metavar="NAME=PATH",
+                    help="another checkpoint to score alongside (repeatable)")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rooms", type=int, default=6, help="held-out random rooms")
     ap.add_argument("--sensor", default="consumer")
@@ -144,6 +147,11 @@ def main() -> None:
     corrs = {"magshield": corr}
     if args.naive:
         corrs["naive"] = YawCorrector.load(args.naive)
+    for item in args.compare:
+        name, _, path = item.partition("=")
+        if not path:
+            raise SystemExit(f"--compare wants NAME=PATH, got {item!r}")
+        corrs[name] = YawCorrector.load(path)
     print("speed (frames/s):", json.dumps({k: round(v) for k, v in speed(corr).items()}))
     if args.synth_manifest:
         m = json.loads(Path(args.synth_manifest).read_text())
