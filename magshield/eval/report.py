@@ -258,8 +258,17 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
     ]
     if command:
         lines += ["Reproduce with:", "", "```bash", command, "```", ""]
+    # Compare methods on the same scenarios: those every method completed.
+    ran = {r["method"] for r in ok}
+    complete = [sc.id for sc in suite.scenarios
+                if {r["method"] for r in ok if r["scenario"] == sc.id} >= ran]
+    common = [r for r in ok if r["scenario"] in set(complete)] if complete else ok
     lines += ["## Summary per method (mean over scenarios)", ""]
-    summary = mean_by(ok, ["method"], cols)
+    left_out = [sc.id for sc in suite.scenarios if sc.id not in set(complete)]
+    if complete and left_out:
+        lines += [f"Over the {len(complete)} scenarios every method completed; left out "
+                  f"(some method did not run, see below): {', '.join(left_out)}.", ""]
+    summary = mean_by(common, ["method"], cols)
     lines += [format_table(summary, ["method", "n", *cols],
                            ["method", "n", *[COLUMNS[c] for c in cols]]), ""]
     lines += ablation_lines(summary)
