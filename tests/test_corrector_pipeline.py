@@ -58,3 +58,28 @@ def test_unknown_corrector_parameter_is_named(rec, weights):
     with pytest.raises(ValueError, match="stepsize"):
         run_method(rec, "magshield", params={"corrector": {"weights": str(weights),
                                                            "stepsize": 1}})
+
+
+def _leaf_root_deg(rec, rd) -> float:
+    from magshield.method.corrector.labels import corrector_labels
+
+    d = corrector_labels(rd.R_GS, rec.truth["true_R_WS"], rec.earth_field_W)
+    return float(np.degrees(np.abs(d)).mean())
+
+
+def test_shipped_weights_correct_a_held_out_disturbed_room_and_leave_clean_alone():
+    from magshield.method.corrector.inference import YawCorrector
+    from magshield.sim.random_room import random_room
+
+    corr = YawCorrector.load()  # the shipped file loads and fits this version
+    assert corr.config.hidden == 256 and corr.metrics["val"]["mean_abs_residual_deg"] > 0
+    clip = make_clip("boxing", duration_s=8.0)
+    # Room seed 900002 is a held-out seed (training rooms draw their seeds from the synth stream).
+    rec = simulate(clip, scene=random_room(900002, walk_path_W=clip.trans), sensor="consumer",
+                   seed=5)
+    det, full = run_method(rec, "detector"), run_method(rec, "magshield")
+    assert (~det.mag_used.all(axis=1)).mean() > 0.5  # the detector flags this room
+    assert _leaf_root_deg(rec, full) < 0.7 * _leaf_root_deg(rec, det)
+    clean = simulate(clip, scene="clean", sensor="consumer", seed=5)
+    det_c, full_c = run_method(clean, "detector"), run_method(clean, "magshield")
+    assert _leaf_root_deg(clean, full_c) <= 1.05 * _leaf_root_deg(clean, det_c)
