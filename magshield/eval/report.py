@@ -145,10 +145,18 @@ def plot_heading_over_time(series: dict[str, dict[str, np.ndarray]], title: str,
             ax.plot(s["t"], s["heading_deg"][:, i], lw=1.0, color=c, label=m)
         ax.set_ylabel(f"{imu}\n(deg)")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", ncol=min(6, len(series) + 1), fontsize=8)
-    axes[0].set_title(title)
+    # One legend above the panels (inside a panel it hides the curves), disturbance entry first.
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.suptitle(title)
+    fig.legend(handles, labels, loc="upper center", ncol=min(7, len(labels)), fontsize=8,
+               bbox_to_anchor=(0.5, 0.965), frameon=False)
     axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
