@@ -39,6 +39,7 @@ COLUMNS: dict[str, str] = {
     "detector_recall": "det. recall",
     "detector_latency_s": "det. latency s",
     "recovery_mean_s": "recovery s",
+    "not_recovered": "not recovered",
 }
 _ID_COLS = ("scenario", "name", "scene", "clip", "sensor", "seed", "duration_s", "transforms",
             "method", "status")
@@ -290,7 +291,7 @@ def write_report(result, out_dir: str | os.PathLike, max_time_plots: int = 12,
     lines += ["## Per scenario", ""]
     short = ["method", "heading_rmse_deg", "heading_rmse_dist_deg", "heading_rmse_undist_deg",
              "heading_max_deg", "leaf_root_yaw_mae_deg", "detector_precision",
-             "detector_recall", "recovery_mean_s"]
+             "detector_recall", "recovery_mean_s", "not_recovered"]
     series_all: dict[str, dict[str, list[np.ndarray]]] = {}
     for k, sc in enumerate(suite.scenarios):
         srows = [r for r in rows if r["scenario"] == sc.id]
