@@ -442,7 +442,11 @@ def process_scenario(sc: Scenario, methods: list[str], method_params: dict[str, 
                 raise  # the simulation itself failed: that is the scenario's error
             stats["status"][m] = _status_of(e)
             continue
-        write_evaluation(cache, ek, get_rec(), rd, metrics)
+        try:
+            write_evaluation(cache, ek, get_rec(), rd, metrics)
+        except Exception as e:  # noqa: BLE001 - e.g. readings that do not match the recording
+            stats["status"][m] = _status_of(e, "not scored")
+            continue
         stats["evaluated"] += 1
         stats["status"][m] = "ok"
     return stats
