@@ -155,7 +155,8 @@ def main() -> None:
     print("speed (frames/s):", json.dumps({k: round(v) for k, v in speed(corr).items()}))
     if args.synth_manifest:
         m = json.loads(Path(args.synth_manifest).read_text())
-        print(f"synthesis: {m.get('frames_per_s_per_worker'):.0f} frames/s per worker "
+        fps = m.get("frames_per_s_per_worker")
+        print(f"synthesis: {fps if fps is None else round(fps)} frames/s per worker "
               f"({m['frames']} frames, {len(m['shards'])} shards)")
     if args.speed_only:
         return

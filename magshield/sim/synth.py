@@ -308,6 +308,7 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mpath = out_dir / MANIFEST_NAME
+    old: dict[str, Any] = {}
     if mpath.exists():
         try:
             old = json.loads(mpath.read_text())
@@ -323,11 +324,14 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
     t0 = time.perf_counter()
     entries: dict[int, dict] = {}
     todo = []
+    old_entries = {e["index"]: e for e in old.get("shards", [])} if mpath.exists() else {}
     for i in range(cfg.num_shards):
         e = _finished_entry(cfg, out_dir, i)
         if e is None:
             todo.append(i)
         else:
+            # Keep the timing an earlier run measured (for frames/s per worker).
+            e["seconds"] = old_entries.get(i, {}).get("seconds")
             entries[i] = e
     if log and entries:
         log(f"resuming: {len(entries)} shard(s) already done, {len(todo)} to make")
@@ -373,7 +377,7 @@ def synthesize(cfg: SynthConfig, out_dir: str | os.PathLike, *, workers: int = 1
 #: Named configurations (``magshield synth --preset NAME``). "shipped" makes the data of the
 #: shipped weights (bench/make_weights.sh); "naive" the ablation's; "tiny" a smoke test.
 SYNTH_PRESETS: dict[str, dict[str, Any]] = {
-    "shipped": {"num_shards": 96, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2025},
+    "shipped": {"num_shards": 288, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2025},
     "naive": {"num_shards": 48, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2026,
               "variant": "naive"},
     "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 7.0, "seed": 0},

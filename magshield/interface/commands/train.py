@@ -26,8 +26,8 @@ from pathlib import Path
 #: Recipes: which synth preset, where its data goes, and the training settings.
 TRAIN_PRESETS: dict[str, dict] = {
     "shipped": {"synth": "shipped", "data_dir": "out/synth_shipped",
-                "train": {"steps": 500, "seq_len": 300, "seed": 2025, "eval_every": 50,
-                          "max_minutes": 22.0}},
+                "train": {"steps": 600, "seq_len": 300, "seed": 2025, "eval_every": 50,
+                          "max_minutes": 28.0}},
     "naive": {"synth": "naive", "data_dir": "out/synth_naive",
               "train": {"steps": 200, "seq_len": 300, "seed": 2026, "eval_every": 50,
                         "max_minutes": 10.0}},
