@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,3 +94,17 @@ def test_bad_config_is_refused(tmp_path):
         SynthConfig(variant="fancy")
     with pytest.raises(SynthError, match="clips"):
         synthesize(SynthConfig(clips="/nonexistent/folder", num_shards=1), tmp_path)
+
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+@pytest.mark.skipif(not (SHARED / "data" / "cmu").is_dir(), reason="../shared/data/cmu is absent")
+def test_bvh_folder_clips(tmp_path):
+    cfg = SynthConfig.from_dict({**TINY, "num_shards": 1, "duration_s": 3.0,
+                                 "clips": str(SHARED / "data" / "cmu")})
+    synthesize(cfg, tmp_path)
+    s = read_shard(shard_path(tmp_path, 0))
+    meta = s.meta[0]
+    assert meta["clip_key"].endswith(".bvh") and meta["file"] == meta["clip_key"]
+    assert s.offsets[-1] <= 301 and np.all(np.isfinite(s.features))
