@@ -1,4 +1,4 @@
-"""Project-wide constants: one source of truth for gravity, IMU order, skeleton topology, thresholds.
+"""Project-wide constants: one source of truth for gravity, IMU order, skeleton, thresholds.
 
 Every other module imports from here; never re-type these numbers.
 """

@@ -76,7 +76,9 @@ class Readings:
     def validate(self, where: str = "") -> None:
         loc = f"{where}: " if where else ""
         if self.schema != SCHEMA_VERSION:
-            raise ReadingsError(f"{loc}key 'schema' is {self.schema!r}, expected {SCHEMA_VERSION!r}")
+            raise ReadingsError(
+                f"{loc}key 'schema' is {self.schema!r}, expected {SCHEMA_VERSION!r}"
+            )
         T = None
         try:
             for name, tmpl in _REQUIRED.items():

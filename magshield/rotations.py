@@ -162,7 +162,8 @@ def rot_z(angle: np.ndarray) -> np.ndarray:
     angle = np.asarray(angle, dtype=float)
     c, s = np.cos(angle), np.sin(angle)
     z, o = np.zeros_like(angle), np.ones_like(angle)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    rows = (np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1))
+    return np.stack(rows, -2)
 
 
 def yaw_of(R: np.ndarray) -> np.ndarray:

@@ -106,7 +106,7 @@ class Skeleton:
 
     @property
     def height_m(self) -> float:
-        """Rest stature estimate from the head-to-foot joint height (Winter: 0.885 H - 0.012 H), m."""
+        """Rest stature from the head-to-foot joint height (Winter: 0.885 H - 0.012 H), m."""
         head_y = self.rest_joints[15, 1]
         foot_y = self.rest_joints[10:12, 1].mean()
         return float((head_y - foot_y) / (0.885 - 0.012))

@@ -82,7 +82,7 @@ def test_params_validation_and_config():
     s = random_room(0, p)
     assert 2 <= len(s.sources) <= 4
     assert random_room(0, {"count": [2, 4], "moment_Am2": [1.0, 5.0]}) == s
-    with pytest.raises(SceneError, match="unknown RandomRoomParams key"):
+    with pytest.raises(SceneError, match=r"RandomRoomParams: unknown key\(s\) \[.counts.\]"):
         RandomRoomParams.from_dict({"counts": [1, 2]})
     with pytest.raises(SceneError, match="count"):
         RandomRoomParams(count=(5, 2))

@@ -15,7 +15,8 @@ def test_exp_log_roundtrip_and_matches_scipy(rng):
     rv *= (np.pi * 0.99 / np.maximum(np.linalg.norm(rv, axis=-1, keepdims=True), np.pi))
     R = rot.exp_so3(rv)
     assert R.shape == (5, 7, 3, 3)
-    np.testing.assert_allclose(R, Rotation.from_rotvec(rv.reshape(-1, 3)).as_matrix().reshape(R.shape), atol=1e-12)
+    R_scipy = Rotation.from_rotvec(rv.reshape(-1, 3)).as_matrix().reshape(R.shape)
+    np.testing.assert_allclose(R, R_scipy, atol=1e-12)
     np.testing.assert_allclose(rot.log_so3(R), rv, atol=1e-9)
 
 
@@ -33,7 +34,8 @@ def test_quat_matrix_roundtrip_and_convention(rng):
     q = np.where(q[:, :1] < 0, -q, q)
     np.testing.assert_allclose(q2, q, atol=1e-10)
     # (w, x, y, z): scipy takes (x, y, z, w) through the named boundary functions only.
-    np.testing.assert_allclose(Rotation.from_quat(rot.quat_wxyz_to_xyzw(q)).as_matrix(), R, atol=1e-12)
+    R_scipy = Rotation.from_quat(rot.quat_wxyz_to_xyzw(q)).as_matrix()
+    np.testing.assert_allclose(R_scipy, R, atol=1e-12)
     np.testing.assert_allclose(rot.quat_xyzw_to_wxyz(rot.quat_wxyz_to_xyzw(q)), q)
 
 
@@ -51,9 +53,11 @@ def test_slerp_midpoint_and_ends():
     q1 = rot.rotvec_to_quat(np.array([0, 0, 1.2]))
     np.testing.assert_allclose(rot.quat_slerp(q0, q1, 0.0), q0, atol=1e-12)
     np.testing.assert_allclose(rot.quat_slerp(q0, q1, 1.0), q1, atol=1e-12)
-    np.testing.assert_allclose(rot.quat_to_rotvec(rot.quat_slerp(q0, q1, 0.25)), [0, 0, 0.3], atol=1e-12)
+    mid = rot.quat_slerp(q0, q1, 0.25)
+    np.testing.assert_allclose(rot.quat_to_rotvec(mid), [0, 0, 0.3], atol=1e-12)
     # short arc: -q1 is the same rotation
-    np.testing.assert_allclose(rot.quat_to_rotvec(rot.quat_slerp(q0, -q1, 0.5)), [0, 0, 0.6], atol=1e-12)
+    half = rot.quat_slerp(q0, -q1, 0.5)
+    np.testing.assert_allclose(rot.quat_to_rotvec(half), [0, 0, 0.6], atol=1e-12)
 
 
 def test_yaw_and_error_angles():
@@ -76,14 +80,17 @@ def test_angular_velocity_from_rotations():
     t = np.arange(200) * dt
     R0 = rot.exp_so3(np.array([0.4, 0.1, -0.7]))
     R = R0 @ rot.exp_so3(t[:, None] * w)           # constant body rate
-    np.testing.assert_allclose(rot.angular_velocity_from_rotations(R, dt, "body"), np.tile(w, (200, 1)), atol=1e-9)
-    np.testing.assert_allclose(rot.angular_velocity_from_rotations(R, dt, "world"), np.tile(R0 @ w, (200, 1)), atol=1e-9)
+    w_body = rot.angular_velocity_from_rotations(R, dt, "body")
+    w_world = rot.angular_velocity_from_rotations(R, dt, "world")
+    np.testing.assert_allclose(w_body, np.tile(w, (200, 1)), atol=1e-9)
+    np.testing.assert_allclose(w_world, np.tile(R0 @ w, (200, 1)), atol=1e-9)
 
 
 def test_project_to_so3(rng):
     R = rot.exp_so3(rng.normal(size=(4, 3)))
     noisy = R + 1e-3 * rng.normal(size=R.shape)
     P = rot.project_to_so3(noisy)
-    np.testing.assert_allclose(P @ np.swapaxes(P, -1, -2), np.broadcast_to(np.eye(3), P.shape), atol=1e-12)
+    PPt = P @ np.swapaxes(P, -1, -2)
+    np.testing.assert_allclose(PPt, np.broadcast_to(np.eye(3), P.shape), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(P), 1.0)
     assert np.max(np.abs(P - R)) < 5e-3

@@ -35,5 +35,6 @@ def test_forward_kinematics_rest_and_rotated_root():
     Rl = exp_so3(rng.normal(size=(7, NUM_JOINTS, 3)))
     _, p = sk.forward_kinematics(Rl, rng.normal(size=(7, 3)))
     par = np.array(sk.parents[1:])
-    np.testing.assert_allclose(np.linalg.norm(p[:, 1:] - p[:, par], axis=-1),
-                               np.broadcast_to(np.linalg.norm(sk.offsets[1:], axis=-1), (7, 23)), atol=1e-12)
+    bone_len = np.linalg.norm(p[:, 1:] - p[:, par], axis=-1)
+    rest_len = np.linalg.norm(sk.offsets[1:], axis=-1)
+    np.testing.assert_allclose(bone_len, np.broadcast_to(rest_len, (7, 23)), atol=1e-12)

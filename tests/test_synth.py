@@ -88,7 +88,7 @@ def test_naive_variant_labels_follow_the_walk(tmp_path):
 
 
 def test_bad_config_is_refused(tmp_path):
-    with pytest.raises(SynthError, match="unknown synth config"):
+    with pytest.raises(SynthError, match=r"synth config: unknown key\(s\) \[.shards.\]"):
         SynthConfig.from_dict({"shards": 3})
     with pytest.raises(SynthError, match="variant"):
         SynthConfig(variant="fancy")

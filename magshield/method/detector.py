@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from ..config import from_mapping
 from ..constants import DETECTOR_K, EPS_MAG
-from .eskf import params_from_config
 
 __all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect", "detect_from_ok"]
 
@@ -40,7 +40,7 @@ class DetectorParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> DetectorParams:
-        return params_from_config(cls, d)
+        return from_mapping(cls, d)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -64,7 +64,7 @@ from ..constants import EPS_ACC_MPS2, GRAVITY_MPS2
 
 __all__ = [
     "ESKFParams", "ESKFState", "ESKF", "ESKFInputError", "eskf_step", "eskf_batch",
-    "triad_R_GS", "params_from_config", "ESKF_PRESETS", "kernel_available",
+    "triad_R_GS", "ESKF_PRESETS", "kernel_available",
 ]
 
 
@@ -126,7 +126,7 @@ class ESKFParams:
         if preset not in ESKF_PRESETS:
             raise ValueError(
                 f"ESKFParams: unknown preset {preset!r}; known: {sorted(ESKF_PRESETS)}")
-        return params_from_config(cls, {**ESKF_PRESETS[preset], **d})
+        return from_mapping(cls, {**ESKF_PRESETS[preset], **d})
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -143,12 +143,6 @@ ESKF_PRESETS: dict[str, dict[str, float]] = {
     "robust": {"acc_noise": 0.5, "mag_noise": 0.2, "eps_acc": 0.15, "acc_bias_walk": 0.0,
                "init_acc_bias_std": 0.0, "gyr_bias_walk": 1e-6, "init_gyr_bias_std": 1e-3},
 }
-
-
-def params_from_config(cls: type, d: Mapping[str, Any] | None):
-    """Dataclass ``cls`` from a mapping (:func:`magshield.config.from_mapping`: unknown keys raise
-    ``ValueError`` naming them)."""
-    return from_mapping(cls, d)
 
 
 # ---- closed-form helpers on (N, 3) / (N, 3, 3) stacks ------------------------------------------
@@ -170,7 +164,7 @@ for _i in range(3):
         _ADJ_D[_k] = 3 * ((_j + 2) % 3) + (_i + 1) % 3
 
 
-# R(q).reshape(9) == (q q^T).reshape(16) @ _Q2R for unit quaternions (w, x, y, z).
+# (u u^T).reshape(16) @ _Q2R = |u|^2 R(u / |u|) for quaternions u = (w, x, y, z) (R(u) for unit u).
 _Q2R = np.zeros((16, 9))
 for _ij, _terms in enumerate((
         ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)),

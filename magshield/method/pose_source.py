@@ -84,18 +84,6 @@ _TRV[[0, 4, 8], 0] = 1.0
 _TRV[7, 1], _TRV[5, 1] = 1.0, -1.0
 _TRV[2, 2], _TRV[6, 2] = 1.0, -1.0
 _TRV[3, 3], _TRV[1, 3] = 1.0, -1.0
-# (u u^T).reshape(16) @ _Q2R = |u|^2 R(u / |u|) for quaternions u = (w, x, y, z).
-_Q2R = np.zeros((16, 9))
-for _ij, _terms in enumerate((
-        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)),
-        ((1, 3, 2), (0, 2, 2)), ((1, 2, 2), (0, 3, 2)),
-        ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)),
-        ((2, 3, 2), (0, 1, -2)), ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)),
-        ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):
-    for _a, _b, _c in _terms:
-        _Q2R[4 * _a + _b, _ij] += _c
-
-
 def half_way_bones(R_GB: np.ndarray) -> np.ndarray:
     """The rule's 5 half-way bones (neck, upper arms, thighs) (..., 5, 3, 3): slerp 0.5 to root.
 
@@ -113,7 +101,7 @@ def half_way_bones(R_GB: np.ndarray) -> np.ndarray:
     one_tr = np.maximum(1.0 + tv[..., 0], 0.0)
     u[..., 0] = one_tr + 2.0 * np.sqrt(one_tr)
     n2 = (u * u).sum(-1)
-    Rh = ((u[..., :, None] * u[..., None, :]).reshape(*lead, 16) @ _Q2R).reshape(*lead, 3, 3)
+    Rh = ((u[..., :, None] * u[..., None, :]).reshape(*lead, 16) @ _E._Q2R).reshape(*lead, 3, 3)
     ok = n2 > 1e-12
     Rh = np.where(ok[..., None, None], Rh / np.where(ok, n2, 1.0)[..., None, None], R_rel)
     return R_root @ Rh

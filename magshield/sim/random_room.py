@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import from_mapping
 from ..constants import MU0
 from .fields import CuboidSource, CylinderSource, DipoleSource, Source, SphereSource
 from .scenes import Scene, SceneError
@@ -111,12 +112,7 @@ class RandomRoomParams:
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> RandomRoomParams:
         """From a config dict (TOML / JSON); unknown keys are an error naming them."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise SceneError(f"unknown RandomRoomParams key(s) {unknown}; known: {sorted(known)}")
-        return cls(**d)
+        return from_mapping(cls, d, error=SceneError)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

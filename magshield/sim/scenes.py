@@ -55,11 +55,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10 with the tomli backport
-    import tomli as tomllib
-
+from ..config import tomllib
 from .disturbance import disturbance_truth
 from .fields import (
     DEFAULT_FAR_FIELD_RATIO,

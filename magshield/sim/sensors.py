@@ -336,10 +336,7 @@ def get_sensor_model(name_or_dict: str | os.PathLike | dict | SensorModel) -> Se
             if path.suffix.lower() == ".json":
                 d = json.loads(text)
             else:
-                try:
-                    import tomllib
-                except ImportError:  # Python 3.10
-                    import tomli as tomllib
+                from ..config import tomllib
 
                 d = tomllib.loads(text)
         except ValueError as e:  # JSONDecodeError and TOMLDecodeError are ValueErrors

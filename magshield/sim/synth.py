@@ -30,13 +30,14 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..config import from_mapping
 from ..method.corrector.features import bone_orientations, corrector_features
 from ..method.corrector.labels import corrector_labels
 from ..method.corrector.train import SHARD_SCHEMA, ShardError, read_shard
@@ -94,12 +95,7 @@ class SynthConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> SynthConfig:
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise SynthError(f"unknown synth config key(s) {unknown}; known: {sorted(known)}")
-        return cls(**d)
+        return from_mapping(cls, d, error=SynthError, what="synth config")
 
     def shard_hash(self) -> str:
         """Hash of everything that changes a shard's content (not num_shards)."""

@@ -1,1 +1,1 @@
-"""One module per ``magshield`` subcommand; each defines ``add_arguments(parser)`` and ``run(args)``."""
+"""One module per ``magshield`` subcommand: ``add_arguments(parser)`` and ``run(args)``."""

@@ -19,7 +19,7 @@ Checkpoint (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ...config import from_mapping
 from ...constants import NUM_LEAVES
 from .features import NUM_FEATURES
 
@@ -55,12 +56,7 @@ class CorrectorConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> CorrectorConfig:
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown corrector config key(s) {unknown}; known: {sorted(known)}")
-        cfg = cls(**d)
+        cfg = from_mapping(cls, d, what="corrector config")
         if cfg.orientation_frame not in ("bone", "sensor"):
             raise ValueError(
                 f"orientation_frame must be 'bone' or 'sensor', got {cfg.orientation_frame!r}"
