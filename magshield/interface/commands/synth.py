@@ -17,24 +17,17 @@ examples:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 
 def load_config_file(path: str) -> dict:
-    """A TOML or JSON file -> dict (error names the file)."""
-    p = Path(path)
-    if not p.exists():
-        raise SystemExit(f"error: config file {p} does not exist")
-    try:
-        if p.suffix == ".json":
-            return json.loads(p.read_text())
-        import tomllib
+    """A TOML or JSON config file -> dict; exits with a message naming the file."""
+    from magshield.config import load_config_file as _load
 
-        return tomllib.loads(p.read_text())
-    except Exception as e:  # tomllib / json errors
-        raise SystemExit(f"error: cannot read config {p}: {e}") from None
+    try:
+        return _load(path)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
