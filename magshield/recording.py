@@ -156,7 +156,12 @@ class Recording:
 
     def slice(self, start: int, stop: int) -> Recording:
         """Frames ``[start, stop)`` of every time-major array."""
+        return self.take(np.arange(self.num_frames)[start:stop])
+
+    def take(self, frames: np.ndarray) -> Recording:
+        """The frames at integer indices ``frames`` (K,) of every time-major array."""
         T = self.num_frames
+        idx = np.asarray(frames, dtype=np.intp)
 
         def cut(name: str, a: np.ndarray) -> np.ndarray:
             # Known keys by their template; unknown extras by their leading dimension.
@@ -165,11 +170,11 @@ class Recording:
                 timed = tmpl[0] == "T"
             else:
                 timed = name not in STATIC_EXTRA_KEYS and a.ndim > 0 and a.shape[0] == T
-            return a[start:stop] if timed else a
+            return a[idx] if timed else a
 
         return Recording(
-            t=self.t[start:stop], acc_S=self.acc_S[start:stop], gyr_S=self.gyr_S[start:stop],
-            mag_S=self.mag_S[start:stop], earth_field_W=self.earth_field_W, meta=dict(self.meta),
+            t=self.t[idx], acc_S=self.acc_S[idx], gyr_S=self.gyr_S[idx],
+            mag_S=self.mag_S[idx], earth_field_W=self.earth_field_W, meta=dict(self.meta),
             truth={k: cut(k, v) for k, v in self.truth.items()},
             extras={k: cut(k, v) for k, v in self.extras.items()},
             imu_names=self.imu_names, schema=self.schema,

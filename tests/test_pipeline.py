@@ -182,3 +182,23 @@ def test_compiled_pose_aware_loop_equals_numpy_path(monkeypatch):
     np.testing.assert_allclose(fast["acc_G"], slow["acc_G"], rtol=0, atol=1e-10)
     np.testing.assert_array_equal(fast["detector_flag"], slow["detector_flag"])
     np.testing.assert_array_equal(fast["mag_used"], slow["mag_used"])
+
+
+@pytest.mark.parametrize("method", ["eskf", "detector"])
+def test_repeated_timestamps_are_held_and_flagged(method):
+    """A sample sent twice: the method sees each instant once, the repeat holds the previous
+    readings (valid False), and the rest equals a run on the stream without the repeats."""
+    rec, _ = synthetic_recording(T=300, seed=3)
+    dup = np.sort(np.r_[np.arange(300), [40, 41, 200]])  # frames 40, 41, 200 arrive twice
+    noisy = rec.take(dup)
+    r = run_method(noisy, method, pose_source=("truth", noisy.truth["true_p_W"]))
+    ref = run_method(rec, method, pose_source=("truth", rec.truth["true_p_W"]))
+    assert r.num_frames == noisy.num_frames
+    first = np.r_[True, np.diff(noisy.t) > 0]
+    np.testing.assert_array_equal(r.R_GS[first], ref.R_GS)
+    np.testing.assert_array_equal(r.extras["valid"][~first], False)
+    np.testing.assert_array_equal(r.R_GS[~first], r.R_GS[np.flatnonzero(~first) - 1])
+    assert r.params["repeated_samples"] == 3
+    back = rec.take(np.r_[np.arange(100), np.arange(90, 300)])
+    with pytest.raises(ValueError, match=r"t goes backwards: t\[100\]"):
+        run_method(back, method)

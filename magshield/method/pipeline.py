@@ -45,7 +45,7 @@ from ..readings import Readings
 from ..recording import Recording
 from ..skeleton import Skeleton
 from .detector import DetectorParams, detect, norm_ok
-from .eskf import ESKF, ESKFParams, eskf_batch
+from .eskf import ESKF, ESKFInputError, ESKFParams, eskf_batch
 from .pose_source import (
     CallablePoseSource,
     FrameReadings,
@@ -367,4 +367,59 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; available: {sorted(METHODS)}")
     raw = rec.raw()
-    return METHODS[method](raw, params=dict(params) if params else None, pose_source=pose_source)
+    run = METHODS[method]
+    kw = {"params": dict(params) if params else None}
+    keep = repeated_sample_map(raw.t)
+    if keep is None:
+        return run(raw, pose_source=pose_source, **kw)
+    # Repeated timestamps (a sample sent twice): the method sees each instant once; the repeat
+    # gets the previous frame's readings, flagged not valid, so the output keeps the input's T.
+    unique = np.unique(keep)
+    if isinstance(pose_source, tuple) and len(pose_source) == 2 and pose_source[0] == "truth":
+        pose_source = ("truth", np.asarray(pose_source[1])[..., unique, :, :])
+    elif isinstance(pose_source, TruthPoseSource):
+        pose_source = TruthPoseSource(pose_source.p_W[..., unique, :, :])
+    out = run(raw.take(unique), pose_source=pose_source, **kw)
+    return expand_readings(out, np.searchsorted(unique, keep), raw.t)
+
+
+def repeated_sample_map(t: np.ndarray) -> np.ndarray | None:
+    """For streams with repeated timestamps: (T,) index of the first frame of each instant.
+
+    None when ``t`` increases strictly. Timestamps that go backwards are an error (the clock is
+    broken, not a sample repeated), raised as :class:`ESKFInputError` naming the index.
+    """
+    t = np.asarray(t, float)
+    dt = np.diff(t)
+    if np.all(dt > 0):
+        return None
+    back = np.flatnonzero(dt < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise ESKFInputError(f"t goes backwards: t[{i}] = {t[i]!r} after t[{i - 1}] = "
+                             f"{t[i - 1]!r} ({back.size} such step(s))")
+    first = np.concatenate([[True], dt > 0])
+    return np.maximum.accumulate(np.where(first, np.arange(t.size), 0))
+
+
+def expand_readings(rd: Readings, src: np.ndarray, t: np.ndarray) -> Readings:
+    """Readings on the unique instants -> on every input frame; ``src`` (T,) picks the source row.
+
+    Frames that repeat an earlier instant are marked ``valid`` False and ``mag_used`` False.
+    """
+    T = src.size
+    repeat = np.concatenate([[False], src[1:] == src[:-1]])
+
+    def grow(a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a)
+        return a[src] if a.ndim and a.shape[0] == rd.num_frames else a
+
+    extras = {k: grow(v) for k, v in rd.extras.items()}
+    valid = extras.get("valid", np.ones((T, NUM_IMUS), bool)).copy()
+    valid[repeat] = False
+    extras["valid"] = valid
+    mag_used = grow(rd.mag_used).copy()
+    mag_used[repeat] = False
+    return Readings(t=np.asarray(t, float), R_GS=grow(rd.R_GS), acc_G=grow(rd.acc_G),
+                    gyr_G=grow(rd.gyr_G), mag_used=mag_used, method=rd.method,
+                    params={**rd.params, "repeated_samples": int(repeat.sum())}, extras=extras)
