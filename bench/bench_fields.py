@@ -26,6 +26,7 @@ import math  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _timing import best_of  # noqa: E402  (bench/ is on sys.path when run as a script)
 
 from magshield.sim.fields import (  # noqa: E402
     CuboidSource,
@@ -76,15 +77,6 @@ def imu_like_positions(n_frames: int, rng: np.random.Generator) -> np.ndarray:
                         [0, 0, 0.7], [0, 0, 0.0]])
     swing = 0.15 * np.sin(2 * math.pi * t)[:, None, None] * np.array([0, 1, 0])
     return root[:, None, :] + offsets[None] + swing * rng.choice([-1, 1], size=(1, 6, 1))
-
-
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def bench_field(repeats: int) -> None:

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
+from _timing import best_of  # noqa: E402  (bench/ is on sys.path when run as a script)
 
 from magshield.method.detector import DetectorParams
 from magshield.method.pipeline import FusionStream, fuse_arrays
@@ -38,15 +38,6 @@ def streams(B: int, T: int, seed: int = 0, rate_hz: float = 100.0):
     acc = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.3, (B, T, 6, 3))
     mag = np.array([0.5, 0.0, -0.866]) + rng.normal(0, 0.005, (B, T, 6, 3))
     return t, acc, gyr, mag
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def main() -> None:

@@ -933,17 +933,21 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     fast = (not callable(mag_allowed) and T > 1 and _use_kernel() and _get_kernel() is not None
             and _LOOP is not None and bool(np.isfinite(A[1:]).all() and np.isfinite(G[1:]).all()
                                            and (Mg is None or np.isfinite(Mg[1:]).all())))
-    for k in range(1 if fast else T):
-        allowed = gate[k] if gate is not None else (
-            mag_allowed(k, filt) if mag_allowed is not None else None)
-        out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
-                             None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
-                             mag_allowed=allowed).reshape(N, 3, 3)
-        st = filt.state
-        out_ba[k] = st.b_acc
-        out_bg[k] = st.b_gyr
-        out_mu[k] = filt.last_mag_used
-        out_v[k] = filt.last_valid
+
+    def python_frames(frames: range) -> None:
+        for k in frames:
+            allowed = gate[k] if gate is not None else (
+                mag_allowed(k, filt) if mag_allowed is not None else None)
+            out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
+                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
+                                 mag_allowed=allowed).reshape(N, 3, 3)
+            st = filt.state
+            out_ba[k] = st.b_acc
+            out_bg[k] = st.b_gyr
+            out_mu[k] = filt.last_mag_used
+            out_v[k] = filt.last_valid
+
+    python_frames(range(1 if fast else T))
 
     if fast and filt.state.all_initialised:
         st, p = filt.state, filt.params
@@ -959,16 +963,7 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
         st.t_last = float(t[-1])
         filt.last_valid, filt.last_mag_used = out_v[-1].copy(), out_mu[-1].copy()
     elif fast:  # not every IMU initialised on frame 0: the per-frame loop handles it
-        for k in range(1, T):
-            allowed = gate[k] if gate is not None else None
-            out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
-                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
-                                 mag_allowed=allowed).reshape(N, 3, 3)
-            st = filt.state
-            out_ba[k] = st.b_acc
-            out_bg[k] = st.b_gyr
-            out_mu[k] = filt.last_mag_used
-            out_v[k] = filt.last_valid
+        python_frames(range(1, T))
 
     def back(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         return np.moveaxis(x.reshape(T, *bshape, *tail), 0, len(lead))

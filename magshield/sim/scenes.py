@@ -190,8 +190,8 @@ def source_from_dict(table: Mapping[str, Any], where: str) -> Source:
     return cls(**kw)
 
 
-def source_to_dict(src: Source) -> dict[str, Any]:
-    """The TOML table of a source (every field written, defaults included)."""
+def source_to_dict(src: Source | Generator) -> dict[str, Any]:
+    """The TOML table of a source or generator (every field written, defaults included)."""
     out: dict[str, Any] = {"type": src.type}
     for f in fields(src):
         v = getattr(src, f.name)
@@ -366,13 +366,8 @@ def generator_from_dict(table: Mapping[str, Any], where: str) -> Generator:
 
 
 def generator_to_dict(gen: Generator) -> dict[str, Any]:
-    out: dict[str, Any] = {"type": gen.type}
-    for f in fields(gen):
-        v = getattr(gen, f.name)
-        if f.name in ("label", "note") and not v:
-            continue
-        out[f.name] = v
-    return out
+    """The TOML table of a generator."""
+    return source_to_dict(gen)
 
 
 # ------------------------------------------------------------------------------------------------
