@@ -233,3 +233,19 @@ def test_compiled_kernel_equals_numpy_step(monkeypatch):
         np.testing.assert_allclose(a["b_acc"], b["b_acc"], rtol=0, atol=1e-11)
         np.testing.assert_array_equal(a["mag_used"], b["mag_used"])
         np.testing.assert_array_equal(a["valid"], b["valid"])
+
+
+def test_hot_loop_helpers_equal_the_project_rotation_helpers():
+    """The ESKF's closed-form stack helpers are fast copies of magshield.rotations: pin them."""
+    from magshield import rotations as rot
+    from magshield.method import eskf as E
+
+    rng = np.random.default_rng(7)
+    phi = rng.normal(size=(50, 3))
+    phi[0] = 0.0
+    np.testing.assert_allclose(E._skew(phi), rot.skew(phi), atol=1e-15)
+    np.testing.assert_allclose(E._exp(phi), rot.exp_so3(phi), atol=1e-12)
+    q = rot.normalize(rng.normal(size=(50, 4)))
+    np.testing.assert_allclose(E._quat_to_R(q), rot.quat_to_matrix(q), atol=1e-12)
+    a = rng.uniform(-np.pi, np.pi, 50)
+    np.testing.assert_allclose(E._rot_z_stack(a), rot.rot_z(a), atol=1e-15)

@@ -54,8 +54,9 @@ def test_errors_name_file_and_key(tmp_path):
     (tmp_path / "junk.npz").write_text("not a zip")
     with pytest.raises(RecordingError, match="junk.npz"):
         Recording.load(tmp_path / "junk.npz")
+    partial = _rec().save(tmp_path / "partial_truth.npz")  # has true_R_WS only
     with pytest.raises(RecordingError, match="needs the truth"):
-        _rec().save(tmp_path / "ok.npz") and Recording.load(tmp_path / "ok.npz", require_truth=True)
+        Recording.load(partial, require_truth=True)
 
 
 def test_readings_roundtrip_and_errors(tmp_path):

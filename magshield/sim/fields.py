@@ -48,7 +48,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..constants import MU0
-from ..rotations import exp_so3, matrix_to_quat, quat_wxyz_to_xyzw
+from ..rotations import exp_so3, matrix_to_quat
 
 #: mu0 / (4 pi), T m / A.
 _K = MU0 / (4.0 * math.pi)
@@ -224,7 +224,7 @@ class Source:
     def _orient(self, obj: Any) -> Any:
         from scipy.spatial.transform import Rotation
 
-        obj.orientation = Rotation.from_quat(quat_wxyz_to_xyzw(matrix_to_quat(self.R_WL)))
+        obj.orientation = Rotation.from_matrix(self.R_WL)
         return obj
 
     def _to_local(self, p_W: np.ndarray) -> np.ndarray:
