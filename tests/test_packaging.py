@@ -37,7 +37,7 @@ def test_shipped_files_are_found_through_the_package():
     assert SCENES_DIR.resolve() == pkg / "scenes" or "MAGSHIELD_SCENES" in os.environ
     assert BENCH_DIR.resolve() == pkg / "suites"
     assert {"clean", "office", "kitchen", "server_room", "car_cabin"} <= set(scene_names())
-    for name in ("paper", "clean", "stress"):
+    for name in ("ablation", "clean", "stress"):
         assert resolve_suite_path(name).parent.resolve() == pkg / "suites"
 
 
@@ -55,7 +55,7 @@ def test_wheel_installs_and_runs_a_demo_from_another_folder(tmp_path):
     (whl,) = wheels.glob("magshield-*.whl")
     names = set(zipfile.ZipFile(whl).namelist())
     for f in ("magshield/scenes/office.toml", "magshield/scenes/README.md",
-              "magshield/suites/paper.toml", "magshield/suites/stress.toml",
+              "magshield/suites/ablation.toml", "magshield/suites/stress.toml",
               "magshield/suites/scenes/magnet_pass.toml", "magshield/weights/yaw_corrector.pt"):
         assert f in names, f
 

@@ -125,18 +125,21 @@ def test_suite_file_errors_name_the_key(tmp_path):
         load_suite(p)
     with pytest.raises(SuiteError, match="no suite named"):
         load_suite("no_such_suite")
+    # a renamed suite says what it is called now, and why (the old name promised the paper)
+    with pytest.raises(SuiteError, match="now called 'ablation'.*does not reproduce"):
+        load_suite("paper")
 
 
 def test_shipped_suites_parse():
     from magshield.eval.suite import load_suite
 
-    for name in ("paper", "clean", "stress"):
+    for name in ("ablation", "clean", "stress"):
         s = load_suite(name)
         assert s.scenarios
         # every suite has the baseline, the detector, gyro-only and the peers
         assert {"baseline", "detector", "magshield", "gyro-only", "vqf", "madgwick"} <= set(
             s.methods), (name, s.methods)
-    assert {"eskf-paper", "eskf-paper-detector"} <= set(load_suite("paper").methods)
+    assert {"eskf-paper", "eskf-paper-detector"} <= set(load_suite("ablation").methods)
     stress = {sc.name for sc in load_suite("stress").scenarios}
     assert {"magnet_pass", "long_60s", "startup", "magnetised_larm", "norm_preserving",
             "dropped_5pct", "repeated_5pct"} <= stress

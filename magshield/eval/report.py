@@ -8,7 +8,7 @@ distribution of per-frame heading errors per scene (box plots).
 Example::
 
     from magshield.eval.report import write_outputs, format_table
-    paths = write_outputs(result, "out/paper")      # result: magshield.eval.suite.SuiteResult
+    paths = write_outputs(result, "out/ablation")      # result: magshield.eval.suite.SuiteResult
     print(format_table(result.rows, ["scenario", "method", "heading_rmse_deg"]))
 """
 

@@ -34,7 +34,7 @@ typical session:
   magshield scenes                                  # what rooms are shipped
   magshield simulate --clip walk_turns --scene office --sensor consumer --out rec.npz
   magshield run rec.npz --method magshield --out readings.npz
-  magshield bench paper --out out/paper             # tables, plots, report.md
+  magshield bench ablation --out out/ablation       # tables, plots, report.md
   magshield demo                                    # all of the above on the default clip
 
 Run 'magshield COMMAND --help' for the options of one command.

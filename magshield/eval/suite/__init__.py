@@ -2,8 +2,8 @@
 
 A suite is a TOML file (``magshield/suites/NAME.toml``, or any path)::
 
-    name = "paper"
-    description = "IMU-level ablation of the paper's table 2"
+    name = "ablation"
+    description = "the ablation design of the paper's Table 2"
     methods = ["baseline", "detector", "magshield", "gyro-only", "vqf", "madgwick"]
 
     [defaults]            # for every scenario unless it says otherwise
@@ -46,8 +46,8 @@ computed and what it found cached.
 Example::
 
     from magshield.eval.suite import load_suite, run_suite
-    suite = load_suite("paper")                  # magshield/suites/paper.toml
-    result = run_suite(suite, out_dir="out/paper", workers=2)
+    suite = load_suite("ablation")               # magshield/suites/ablation.toml
+    result = run_suite(suite, out_dir="out/ablation", workers=2)
     result.rows[0]["heading_rmse_deg"], result.stats
 """
 

@@ -80,8 +80,19 @@ _TOP_KEYS = {"name", "description", "methods", "defaults", "metrics", "params", 
              "scenario"}
 
 
+#: Suites renamed, old name -> (new name, why): the error for an old name says both.
+RENAMED_SUITES: dict[str, tuple[str, str]] = {
+    "paper": ("ablation", "it runs the ablation design of the paper's Table 2 on simulated "
+                          "sessions; it does not reproduce the paper's data or figures"),
+}
+
+
 def resolve_suite_path(name_or_path: str | os.PathLike) -> Path:
-    """``paper`` -> ``magshield/suites/paper.toml``; a path is taken as it is."""
+    """``ablation`` -> ``magshield/suites/ablation.toml``; a path is taken as it is."""
+    if isinstance(name_or_path, str) and name_or_path in RENAMED_SUITES:
+        new, why = RENAMED_SUITES[name_or_path]
+        raise SuiteError(f"the suite {name_or_path!r} is now called {new!r} ({why}): "
+                         f"run 'magshield bench {new}'")
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.exists():

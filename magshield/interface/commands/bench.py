@@ -7,10 +7,10 @@ inputs and of the code, so running the same suite again only computes what chang
 
 Examples:
   magshield bench clean                           # non-regression on undisturbed scenes
-  magshield bench paper --out out/paper --workers 2
+  magshield bench ablation --out out/ablation --workers 2
   magshield bench stress --rrd out/stress/rrd     # also one .rrd per scenario
   magshield bench my_suite.toml --list            # show the scenarios, run nothing
-  magshield bench paper --backend ray --address auto --cache /shared/cache   # on a Ray cluster
+  magshield bench ablation --backend ray --address auto --cache /shared/cache   # on a Ray cluster
 
 Output in OUT (default out/SUITE): results.csv and results.json (one row per scenario and
 method), report.md (tables) and plots/*.png (heading error over time, error distributions).
@@ -27,7 +27,7 @@ from magshield.interface import argtypes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", help="suite name (magshield/suites/NAME.toml: paper, clean, "
+    parser.add_argument("suite", help="suite name (magshield/suites/NAME.toml: ablation, clean, "
                         "stress) or a path to a suite .toml")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default out/SUITE)")
     parser.add_argument("--workers", type=argtypes.positive_int, default=None,
