@@ -258,3 +258,25 @@ def test_hot_loop_helpers_equal_the_project_rotation_helpers():
     np.testing.assert_allclose(E.quat_to_R_scaled(q), rot.quat_to_matrix(q), atol=1e-12)
     a = rng.uniform(-np.pi, np.pi, 50)
     np.testing.assert_allclose(E._rot_z_stack(a), rot.rot_z(a), atol=1e-15)
+
+
+def test_gap_bridge_keeps_biases_and_reestimates_the_orientation(monkeypatch):
+    # 2 s lost from a rotating set: the frames before / after the hole are what the filter gets.
+    t, acc, gyr, mag, R = make_streams(T=900, M=6, seed=4, rate_std=1.0)
+    gyr = gyr + np.array([0.02, -0.01, 0.015])  # a gyro bias the filter learns before the hole
+    keep = np.r_[0:300, 500:900]
+    tk, A, Gy, Mg, Rk = t[keep], acc[keep], gyr[keep], mag[keep], R[keep]
+    prm = {"preset": "body"}
+    outs = {}
+    for mode in ("1", "0"):  # numpy step (Python loop), compiled loop split at the gap
+        monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", mode)
+        outs[mode] = eskf_batch(A, Gy, Mg, tk, params=prm, gaps=np.array([300]))
+    np.testing.assert_allclose(outs["1"]["R_GS"], outs["0"]["R_GS"], rtol=0, atol=1e-12)
+    out = outs["0"]
+    naive = eskf_batch(A, Gy, Mg, tk, params=prm)  # one gyro sample integrated across 2 s
+    np.testing.assert_array_equal(out["b_gyr"][300], out["b_gyr"][299])  # biases carried
+    e = errors_deg(out["R_GS"][300], Rk[300])["total"]
+    e_naive = errors_deg(naive["R_GS"][300], Rk[300])["total"]
+    assert e.max() < 3.0 and e_naive.max() > 20.0, (e, e_naive)
+    with pytest.raises(ESKFInputError, match="gaps"):
+        eskf_batch(A, Gy, Mg, tk, gaps=np.array([0]))

@@ -1,4 +1,5 @@
-"""Holes in the input (method/gaps.py): timestamp gaps restart every method, flagged; a dead
+"""Holes in the input (method/gaps.py): timestamp gaps are bridged by the fusion methods and
+restart the peers, flagged either way; a dead
 magnetometer is missing data, not a disturbance (neighbours unaffected, never 'used')."""
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ import pytest
 from magshield.eval.metrics import evaluate
 from magshield.method.detector import DetectorParams, detect, mag_missing
 from magshield.method.gaps import gap_starts
+from magshield.method.pipeline import METHODS as METHODS_FN
 from magshield.method.pipeline import run_method
 from magshield.sim.clips import make_clip
 from magshield.sim.simulate import simulate
@@ -36,7 +38,10 @@ def test_gap_starts():
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_a_200_sample_gap_restarts_and_is_flagged(rec, method):
+def test_a_200_sample_gap_is_bridged_or_restarted_and_flagged(rec, method):
+    from magshield.method.gaps import run_across_gaps
+    from magshield.method.pipeline import BRIDGES_GAPS, _resolved_pose_source
+
     T = rec.num_frames
     keep = np.r_[0:600, 800:T]  # 2 s removed
     gap = rec.take(keep)
@@ -46,12 +51,24 @@ def test_a_200_sample_gap_restarts_and_is_flagged(rec, method):
     assert rd.extras["gap_before_s"][600] == pytest.approx(2.01, abs=1e-6)
     assert rd.params["timestamp_gaps"] == 1
     assert np.isfinite(rd.R_GS[valid]).all()
-    # Without the restart (the method called directly) the ESKF integrated one gyro sample
-    # across the 2 s and VQF, which ignores t, ran as if no time had passed.
-    from magshield.method.pipeline import METHODS
-
-    old = _heading(gap, METHODS[method](gap.raw(), pose_source=None, params=None))
-    h = _heading(gap, rd)
+    restarted = run_across_gaps(METHODS_FN[method], gap.raw(), resolve=_resolved_pose_source,
+                                segments=True, params=None)
+    h, h_seg = _heading(gap, rd), _heading(gap, restarted)
+    if method in BRIDGES_GAPS:
+        # Carried across: the biases are kept (a restart zeroes them) and the heading after
+        # the hole is better than a cold restart's (TRIAD of one walking sample).
+        np.testing.assert_array_equal(rd.extras["b_gyr"][600], rd.extras["b_gyr"][599])
+        assert np.any(rd.extras["b_gyr"][599] != 0.0)
+        assert not np.any(restarted.extras["b_gyr"][600] != 0.0)
+        print(method, "carried", {k: round(v, 1) for k, v in h.items()},
+              "restarted", {k: round(v, 1) for k, v in h_seg.items()})
+        assert np.mean(list(h.values())) < 0.75 * np.mean(list(h_seg.values())), (h, h_seg)
+        return
+    # A peer that ignores timestamps restarts; called directly (no restart), VQF ran as if no
+    # time had passed and Madgwick integrated across the hole.
+    for a, b in zip(rd.R_GS.ravel()[:100], restarted.R_GS.ravel()[:100], strict=True):
+        assert a == b
+    old = _heading(gap, METHODS_FN[method](gap.raw(), pose_source=None, params=None))
     print(method, "restart", {k: round(v, 1) for k, v in h.items()},
           "no restart", {k: round(v, 1) for k, v in old.items()})
     assert np.mean(list(h.values())) < 0.75 * np.mean(list(old.values())), (h, old)

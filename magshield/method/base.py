@@ -418,13 +418,17 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
                    t: np.ndarray, *, params: VQFBaseParams | Mapping[str, Any] | None = None,
                    R_GS0: np.ndarray | None = None,
                    mag_allowed: np.ndarray | Callable[[int, Any], np.ndarray] | None = None,
-                   Ts: float | None = None) -> dict[str, np.ndarray]:
+                   Ts: float | None = None, gaps: np.ndarray | None = None
+                   ) -> dict[str, np.ndarray]:
     """:class:`VQFBase` over whole streams; the same numbers as stepping it frame by frame.
 
     acc_S, gyr_S, mag_S: (..., T, M, 3); t: (T,) s, strictly increasing. mag_allowed:
     (..., T, M) bool, None, or ``f(frame_index, filter) -> (..., M) bool`` called before each
     frame, or an ESKF :class:`~magshield.method.eskf.FlagsHook` (its ``flags_in`` for frame 0,
     its Python ``fallback`` after). Ts: VQF's sampling time (default: the median interval of t).
+    gaps: (K,) indices of the frames after a hole in ``t`` (or None): VQF has no covariance to
+    grow, so its state is held across the hole (the frame after it is one ``Ts`` step, not the
+    hole's length of repeats of one gyro sample).
     Returns ``R_GS`` (..., T, M, 3, 3), ``b_acc``, ``b_gyr`` (..., T, M, 3), ``mag_used``,
     ``valid``, ``mag_allowed`` (the permission each frame ran with) (..., T, M) bool.
     """
@@ -493,14 +497,19 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
         filt.frames = T
         filt.t_last = float(t[-1])
     else:
+        gap_set = set() if gaps is None else {int(k) for k in np.asarray(gaps).reshape(-1)}
         for k in range(T):
             allowed = gate[k].reshape(bshape) if gate is not None else (
                 mag_allowed(k, filt) if mag_allowed is not None else None)
             if allowed is not None and gate is None:
                 out_al[k] = np.asarray(allowed, bool).reshape(N)
+            held = k in gap_set and filt.Ts is not None and k > 0
             out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
-                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
+                                 None if Mg is None else Mg[k].reshape(*bshape, 3),
+                                 None if held else float(t[k]), dt=filt.Ts if held else None,
                                  mag_allowed=allowed).reshape(N, 3, 3)
+            if held:
+                filt.t_last = float(t[k])
             out_bg[k] = filt.b_gyr.reshape(N, 3)
             out_mu[k] = filt.last_mag_used
             out_v[k] = filt.last_valid
@@ -526,10 +535,12 @@ def make_base(params: BaseParams, batch_shape: tuple[int, ...] = (6,),
 
 def base_batch(params: BaseParams, acc_S: np.ndarray, gyr_S: np.ndarray,
                mag_S: np.ndarray | None, t: np.ndarray, *, R_GS0: np.ndarray | None = None,
-               mag_allowed: Any = None) -> dict[str, np.ndarray]:
-    """Whole streams through base ``params`` (see :func:`vqf_base_batch` / ``eskf_batch``)."""
+               mag_allowed: Any = None, gaps: np.ndarray | None = None
+               ) -> dict[str, np.ndarray]:
+    """Whole streams through base ``params`` (see :func:`vqf_base_batch` / ``eskf_batch``);
+    gaps: frames after holes in ``t``, carried across by each base's own rule."""
     if isinstance(params, VQFBaseParams):
         return vqf_base_batch(acc_S, gyr_S, mag_S, t, params=params, R_GS0=R_GS0,
-                              mag_allowed=mag_allowed)
+                              mag_allowed=mag_allowed, gaps=gaps)
     return eskf_batch(acc_S, gyr_S, mag_S, t, params=params, R_GS0=R_GS0,
-                      mag_allowed=mag_allowed)
+                      mag_allowed=mag_allowed, gaps=gaps)

@@ -3,11 +3,16 @@
 **Timestamp gaps.** A gap is a step in ``t`` longer than ``max(factor x the median step,
 min_gap_s)`` (defaults 5 x and 0.1 s: a 2 s hole at 100 Hz is one; a burst of three dropped
 samples, 40 ms, is not and is propagated over its real interval by the filters that use ``t``).
-At a gap every method restarts: the stream is cut into segments and the method runs on each
-segment from its own initial state, so no filter integrates one gyro sample across the hole and
-peers that assume a constant rate (VQF, Madgwick) never see one. The first frame after each gap
-is flagged: ``valid`` False, and ``extras["gap_before_s"]`` (T,) holds the length of the hole
-before each frame (0 elsewhere); ``params["timestamp_gaps"]`` counts them.
+No filter integrates one gyro sample across a hole. The fusion methods (``baseline``,
+``detector``, ``gyro-only``, ``eskf-*``, and ``magshield`` on its ``detector`` base with the
+corrector running on across the hole; registered with ``bridges_gaps``) carry their state
+across it: the ESKF keeps its biases and covariance and re-estimates the orientation from the
+``gap_window_s`` (1 s) after the hole (:func:`magshield.method.eskf.bridge_gap`; batch runs
+look that far ahead there), the VQF base holds its state. Every other method (the peers VQF
+and Madgwick, which assume a constant rate) restarts: the stream is cut into segments and the
+method runs on each from its own initial state. The first frame after each gap is flagged:
+``valid`` False, and ``extras["gap_before_s"]`` (T,) holds the length of the hole before each
+frame (0 elsewhere); ``params["timestamp_gaps"]`` counts them. Figures: ``bench/bench_gaps.py``.
 
 **Missing magnetometer data.** A magnetometer vector that is non-finite or (nearly) zero is
 missing data, not a disturbance: it is handed to the methods as the zero vector (which the ESKF's
@@ -110,18 +115,23 @@ def _run_short(run: Callable[..., Readings], rec: Recording, pose_source: Any,
 
 def run_across_gaps(run: Callable[..., Readings], rec: Recording, *, pose_source: Any = None,
                     resolve: Callable[[Any, Recording], Any] | None = None,
-                    gap_params: GapParams | None = None, **kw: Any) -> Readings:
+                    gap_params: GapParams | None = None, segments: bool = True,
+                    **kw: Any) -> Readings:
     """``run(rec, pose_source=..., **kw)`` with the holes above handled (see the module text).
 
     resolve: turns ``pose_source`` into an object with ``take(frames)`` (only called when the
     stream has gaps and a pose source is given); ``kw`` (e.g. the method's ``params``) goes to
-    ``run``.
+    ``run``. segments: False for a method that carries its state across the holes itself
+    (the ESKF and VQF bases through ``fuse``): it gets the whole stream, the frames after the
+    holes are flagged all the same.
     """
     rec, missing = with_missing_mag(rec)
     starts = gap_starts(rec.t, gap_params)
-    if starts.size == 0:
+    if starts.size == 0 or not segments:
         out = run(rec, pose_source=pose_source, **kw)
-        parts_extras, gap_s = None, np.zeros(rec.num_frames)
+        parts_extras, gap_s = (starts if starts.size else None), np.zeros(rec.num_frames)
+        if starts.size:
+            gap_s[starts] = np.diff(np.asarray(rec.t, float))[starts - 1]
     else:
         ps = resolve(pose_source, rec) if (pose_source is not None and resolve) else pose_source
         bounds = np.concatenate([[0], starts, [rec.num_frames]])

@@ -70,7 +70,7 @@ from .base import (
 )
 from .detector import DetectorParams, mag_missing, norm_ok
 from .eskf import ESKF_PRESETS, ESKFInputError, ESKFParams
-from .gaps import run_across_gaps
+from .gaps import gap_starts, run_across_gaps
 from .pose_source import (
     FrameReadings,
     resolve_pose_source,
@@ -78,20 +78,30 @@ from .pose_source import (
 )
 
 __all__ = [
-    "METHODS", "register_method", "run_method", "fuse", "fuse_arrays", "FusionStream",
-    "split_params", "calibration_of",
+    "METHODS", "BRIDGES_GAPS", "register_method", "run_method", "fuse", "fuse_arrays",
+    "FusionStream", "split_params", "calibration_of",
 ]
 
 MethodFn = Callable[..., Readings]
 #: name -> function ``fn(rec, *, params, pose_source) -> Readings``.
 METHODS: dict[str, MethodFn] = {}
+#: Methods that carry their state across timestamp gaps themselves (the fusion methods, through
+#: :func:`fuse`); :func:`run_method` runs every other method in segments, restarted at each gap.
+BRIDGES_GAPS: set[str] = set()
 
 
-def register_method(name: str, fn: MethodFn, *, overwrite: bool = True) -> None:
-    """Add a method: ``fn(rec: Recording, *, params: dict | None, pose_source) -> Readings``."""
+def register_method(name: str, fn: MethodFn, *, overwrite: bool = True,
+                    bridges_gaps: bool = False) -> None:
+    """Add a method: ``fn(rec: Recording, *, params: dict | None, pose_source) -> Readings``.
+
+    bridges_gaps: ``fn`` handles holes in ``rec.t`` itself (else it runs per segment)."""
     if not overwrite and name in METHODS:
         raise ValueError(f"method {name!r} is already registered")
     METHODS[name] = fn
+    if bridges_gaps:
+        BRIDGES_GAPS.add(name)
+    else:
+        BRIDGES_GAPS.discard(name)
 
 
 def split_params(params: Mapping[str, Any] | None,
@@ -234,7 +244,7 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
                 calib_R_SB: np.ndarray | None = None, calib_p_B: np.ndarray | None = None,
                 skeleton: Skeleton | None = None, R_GS0: np.ndarray | None = None,
                 mag_until_s: float | None = None, eskf_params: ESKFParams | None = None,
-                ) -> dict[str, np.ndarray]:
+                gaps: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Detector + base filter over whole streams, batch of recordings vectorised per time step.
 
     acc_S, gyr_S, mag_S: (..., T, 6, 3) raw (m/s^2, rad/s, normalised field); t: (T,) s.
@@ -243,7 +253,9 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
     mag_until_s`` on (``gyro-only``). Returns ``R_GS``, ``R_GB`` (..., T, 6, 3, 3), ``acc_G``,
     ``gyr_G``, ``b_acc``, ``b_gyr`` (..., T, 6, 3), ``mag_used``, ``valid``, ``mag_ok``,
     ``detector_flag`` (..., T, 6) bool. Same numbers as stepping a :class:`FusionStream` (same
-    detector and step code).
+    detector and step code). gaps: (K,) frames after holes in ``t``
+    (:func:`magshield.method.gaps.gap_starts`): the base carries its state across each
+    (:func:`magshield.method.eskf.bridge_gap`; the VQF base holds it).
     """
     if base_params is None:
         base_params = eskf_params if eskf_params is not None else base_params_from(None)
@@ -280,7 +292,8 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
         # norm gate (or VQF) refuses the zero vector itself (detector_flag is False there).
         gate = pose.batch_flags(ok | mag_missing(mag_S), detector_params.k, readings_before,
                                 R_SB)
-    out = base_batch(base_params, acc_S, gyr_S, mag_S, t, R_GS0=R_GS0, mag_allowed=gate)
+    out = base_batch(base_params, acc_S, gyr_S, mag_S, t, R_GS0=R_GS0, mag_allowed=gate,
+                     gaps=gaps)
     flags = out.pop("mag_allowed") & ~mag_missing(mag_S)  # the detector's flags
     R_GB, acc_G, gyr_G = _global_readings(out["R_GS"], acc_S, gyr_S, out["b_acc"], out["b_gyr"],
                                           R_SB)
@@ -291,7 +304,10 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
 def fuse(rec: Recording, *, k: int = 3, params: Mapping[str, Any] | None = None,
          pose_source: Any = None, method: str | None = None,
          mag_until_s: float | None = None) -> Readings:
-    """Fusion readings of one Recording (k = 3: the stage the corrector builds on)."""
+    """Fusion readings of one Recording (k = 3: the stage the corrector builds on).
+
+    Holes in ``rec.t`` (:func:`magshield.method.gaps.gap_starts`) are bridged: the base filter
+    carries its state across each (see :func:`fuse_arrays`)."""
     base, det_params = split_params(params, default_k=k)
     R_SB, p_B = calibration_of(rec)
     skeleton = skeleton_from_meta(rec.meta)
@@ -299,7 +315,8 @@ def fuse(rec: Recording, *, k: int = 3, params: Mapping[str, Any] | None = None,
         pose_source, skeleton=skeleton, calib_R_SB=R_SB, calib_p_B=p_B)
     out = fuse_arrays(rec.acc_S, rec.gyr_S, rec.mag_S, rec.t, base_params=base,
                       detector_params=det_params, pose_source=pose, calib_R_SB=R_SB,
-                      calib_p_B=p_B, skeleton=skeleton, mag_until_s=mag_until_s)
+                      calib_p_B=p_B, skeleton=skeleton, mag_until_s=mag_until_s,
+                      gaps=gap_starts(rec.t))
     name = method or ("baseline" if det_params.k == 1 else "detector")
     kind = base_kind(base)
     info: dict[str, Any] = {"base": kind, kind: base.to_dict(), "detector": det_params.to_dict(),
@@ -375,15 +392,16 @@ def _magshield_method(rec: Recording, *, params=None, pose_source=None) -> Readi
     return run_magshield(rec, params=params, pose_source=pose_source)
 
 
-register_method("baseline", _baseline_method)
-register_method("detector", _detector_method)
-register_method("gyro-only", _gyro_only_method)
+register_method("baseline", _baseline_method, bridges_gaps=True)
+register_method("detector", _detector_method, bridges_gaps=True)
+register_method("gyro-only", _gyro_only_method, bridges_gaps=True)
 for _preset in ESKF_PRESETS:
-    register_method(f"eskf-{_preset}", _eskf_preset_method(_preset, 1))
-    register_method(f"eskf-{_preset}-detector", _eskf_preset_method(_preset, 3))
+    register_method(f"eskf-{_preset}", _eskf_preset_method(_preset, 1), bridges_gaps=True)
+    register_method(f"eskf-{_preset}-detector", _eskf_preset_method(_preset, 3),
+                    bridges_gaps=True)
 register_method("vqf", _vqf_method)
 register_method("madgwick", _madgwick_method)
-register_method("magshield", _magshield_method)
+register_method("magshield", _magshield_method, bridges_gaps=True)  # its base is "detector"
 
 
 def _magshield_variant(preset: dict[str, dict[str, Any]]) -> MethodFn:
@@ -401,9 +419,10 @@ def _magshield_variant(preset: dict[str, dict[str, Any]]) -> MethodFn:
 #: Ablations of the full method: the corrector forced on (w = 1 on every frame), and the whole
 #: method on the ESKF with the Huber-weighted gravity update with the corrector trained on that
 #: base's errors (the earlier default; ``magshield/weights/README.md``).
-register_method("magshield-forced", _magshield_variant({"corrector": {"force_weight": 1.0}}))
+register_method("magshield-forced", _magshield_variant({"corrector": {"force_weight": 1.0}}),
+                bridges_gaps=True)
 register_method("eskf-huber-magshield", _magshield_variant(
-    {"eskf": {"preset": "huber"}, "corrector": {"weights": "v3_eskf_huber"}}))
+    {"eskf": {"preset": "huber"}, "corrector": {"weights": "v3_eskf_huber"}}), bridges_gaps=True)
 
 #: Old method names -> what to use now (named in the unknown-method error).
 RENAMED_METHODS = {"eskf": "'baseline' (k = 1 on the default base) or 'eskf-paper' (the "
@@ -435,7 +454,8 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
     # Timestamp gaps and missing magnetometer samples, for every method (method/gaps.py).
     def run(rec: Recording, *, pose_source: Any = None, **kw: Any) -> Readings:
         return run_across_gaps(METHODS[method], rec, pose_source=pose_source,
-                               resolve=_resolved_pose_source, **kw)
+                               resolve=_resolved_pose_source,
+                               segments=method not in BRIDGES_GAPS, **kw)
 
     keep = repeated_sample_map(raw.t)
     if keep is None:

@@ -18,9 +18,10 @@ import numpy as np
 
 from . import kernels
 from .params import ESKFInputError, ESKFParams, pack
-from .reference import ESKFState, core_numpy, init_where, triad_R_GS
+from .reference import ESKFState, _exp, core_numpy, init_where, triad_R_GS
 
-__all__ = ["ESKF", "FlagsHook", "eskf_step", "eskf_batch", "check_stream", "kernel_available"]
+__all__ = ["ESKF", "FlagsHook", "eskf_step", "eskf_batch", "check_stream", "kernel_available",
+           "bridge_gap"]
 
 
 def kernel_available() -> bool:
@@ -72,6 +73,50 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     use = np.stack([use_a, live, use_mag & (mag_S is not None)], axis=1)
     return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, dt_n, mag_allowed, use,
                       finite & st.initialised)
+
+
+def bridge_gap(st: ESKFState, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None,
+               dt: float) -> None:
+    """Carry the state across a hole in the input (a timestamp gap), in place.
+
+    Nothing was measured in the hole, and the body moved: the orientation before it is no
+    guide to the one after (a limb is in another phase of its swing), one sample after it is a
+    poor one (TRIAD of a walking limb's specific force is tens of degrees off), but the biases
+    change slowly. So the biases, the covariance and the score memory are kept, and each
+    initialised IMU's orientation is re-estimated from the first W samples after the hole:
+    every sample of specific force and field is turned into the first sample's frame through
+    the gyro (bias removed), averaged (over a stride the accelerations of walking average
+    out), and the averages give R_GS by TRIAD. W = 1 is TRIAD of the one sample.
+
+    acc_S, gyr_S, mag_S: (W, N, 3) the samples after the hole (the first is the frame after
+    it; mag_S None: no magnetometer, yaw kept); dt: s, their interval. Non-finite samples are
+    left out of the averages (a non-finite gyro sample counts as no rotation).
+    """
+    W, n = acc_S.shape[0], acc_S.shape[1]
+    R_rel = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()  # S_j -> S_0
+    sum_a = np.zeros((n, 3))
+    sum_m = np.zeros((n, 3))
+    for j in range(W):
+        a = acc_S[j]
+        fa = np.isfinite(a).all(1)
+        sum_a += (R_rel @ np.where(fa[:, None], a, 0.0)[:, :, None])[:, :, 0]
+        if mag_S is not None:
+            m = mag_S[j]
+            fm = np.isfinite(m).all(1)
+            sum_m += (R_rel @ np.where(fm[:, None], m, 0.0)[:, :, None])[:, :, 0]
+        w = gyr_S[j]
+        fw = np.isfinite(w).all(1)
+        R_rel = R_rel @ _exp(np.where(fw[:, None], w - st.b_gyr, 0.0) * dt)
+    R_new, ok = triad_R_GS(sum_a, None if mag_S is None else sum_m)
+    if mag_S is None:  # no field: keep the heading, take the tilt
+        yaw_old = np.arctan2(st.R_GS[:, 1, 0], st.R_GS[:, 0, 0])
+        yaw_new = np.arctan2(R_new[:, 1, 0], R_new[:, 0, 0])
+        c, s = np.cos(yaw_old - yaw_new), np.sin(yaw_old - yaw_new)
+        Rz = np.zeros((n, 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+        R_new = Rz @ R_new
+    idx = np.flatnonzero(ok & st.initialised)
+    st.R_GS[idx] = R_new[idx]
 
 
 def _q_rate(params: ESKFParams) -> np.ndarray:
@@ -282,6 +327,7 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
                R_GS0: np.ndarray | None = None,
                mag_allowed: np.ndarray | Callable[[int, ESKF], np.ndarray] | FlagsHook | None
                = None,
+               gaps: np.ndarray | None = None,
                ) -> dict[str, np.ndarray]:
     """Run the filter over whole streams, all IMUs and recordings at once per time step.
 
@@ -295,6 +341,11 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     Returns dict of arrays, time axis at -3/-2 like the inputs: ``R_GS`` (..., T, M, 3, 3),
     ``b_acc``/``b_gyr`` (..., T, M, 3), ``mag_used``/``valid``/``mag_allowed`` (..., T, M) bool
     (``mag_allowed``: the permission each frame ran with).
+    gaps: (K,) indices of the frames that follow a hole in ``t``
+    (:func:`magshield.method.gaps.gap_starts`), or None: at each, the state is carried across
+    the hole (:func:`bridge_gap` on the next ``gap_window_s`` of samples: batch runs look that
+    far ahead there) and that frame's gyro sample is integrated over the median interval, not
+    over the hole.
 
     With the compiled kernels, finite inputs on frames 1.. and every IMU initialised on frame 0,
     frames 1.. run in one compiled loop (:mod:`.kernels`): the same step and sequence as the
@@ -330,6 +381,16 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     out_mu = np.empty((T, N), bool)
     out_v = np.empty((T, N), bool)
     out_fl = np.ones((T, N), bool)
+    gap_at: set[int] = set()
+    if gaps is not None and T > 1:
+        g_idx = np.unique(np.asarray(gaps, dtype=np.intp).reshape(-1))
+        if g_idx.size and (g_idx[0] < 1 or g_idx[-1] >= T):
+            raise ESKFInputError(f"gaps: frame indices must be in 1..{T - 1}, got "
+                                 f"{g_idx.tolist()[:5]}")
+        rest = np.delete(np.diff(t), g_idx - 1)
+        nominal = float(np.median(rest)) if rest.size else float(t[1] - t[0])
+        W = max(1, int(round(filt.params.gap_window_s / nominal)))
+        gap_at = {int(k) for k in g_idx}
     K = kernels.get()
     fast = (K is not None and T > 1 and (hook.kernel is not None if hook is not None
                                          else not callable(mag_allowed))
@@ -346,8 +407,16 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     def python_frames(frames: range) -> None:
         for k in frames:
             allowed = allowed_at(k)
+            dt_k = None
+            if k in gap_at:
+                end = min(k + W, *[g for g in gap_at if g > k], T)  # never across the next
+                bridge_gap(filt.state, A[k:end], G[k:end], None if Mg is None else Mg[k:end],
+                           nominal)
+                filt.state.t_last = float(t[k])
+                dt_k = nominal
             out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
-                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
+                                 None if Mg is None else Mg[k].reshape(*bshape, 3),
+                                 float(t[k]) if dt_k is None else None, dt=dt_k,
                                  mag_allowed=allowed).reshape(N, 3, 3)
             st = filt.state
             out_ba[k] = st.b_acc
@@ -369,12 +438,25 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
             fn, fl = ((K.gate_hook, gate) if gate is not None
                       else (K.all_hook, np.ones((1, N), bool)))
             fdata, idata = np.zeros(1), np.zeros(1, np.int64)
-        st.frames = K.loop(
-            np.ascontiguousarray(st.R_GS), st.b_acc, st.b_gyr, st.P, st.mem, A, G,
-            Mg if Mg is not None else np.zeros((1, N, 3)), Mg is not None, t, pack(filt.params),
-            fn, np.ascontiguousarray(fl), fdata, idata, out_R, out_ba, out_bg, out_mu, out_fl,
-            st.frames)
-        out_v[1:] = True
+        fl = np.ascontiguousarray(fl)
+        prm = pack(filt.params)
+        Mz = np.zeros((1, N, 3))
+        # Frames a..b-1 in the compiled loop (it runs frames 1.. of the slices from a - 1);
+        # each gap frame between those runs in Python, after bridging the hole.
+        start = 1
+        for stop in [*sorted(gap_at), T]:
+            if stop > start:
+                s_ = slice(start - 1, stop)
+                st.frames = K.loop(
+                    np.ascontiguousarray(st.R_GS), st.b_acc, st.b_gyr, st.P, st.mem, A[s_],
+                    G[s_], Mg[s_] if Mg is not None else Mz, Mg is not None, t[s_], prm, fn,
+                    fl[s_] if fl.shape[0] == T else fl, fdata, idata, out_R[s_], out_ba[s_],
+                    out_bg[s_], out_mu[s_], out_fl[s_], st.frames)
+                st.R_GS = out_R[stop - 1].copy()
+                out_v[start:stop] = True
+            if stop < T:
+                python_frames(range(stop, stop + 1))
+            start = stop + 1
         st.R_GS = out_R[-1].copy()
         st.t_last = float(t[-1])
         filt.last_valid, filt.last_mag_used = out_v[-1].copy(), out_mu[-1].copy()

@@ -101,6 +101,12 @@ class ESKFParams:
         the component about the vertical ``R_GS^T e_z``, which cannot tilt the filter),
         ``"full"`` (before issue 9: heading innovations born of tilt errors then tilted the
         filter through the bias), ``"none"``.
+    gap_window_s: s; after a hole in the input (a timestamp gap,
+        :func:`magshield.method.gaps.gap_starts`) the filter keeps its biases and covariance and
+        re-estimates the orientation from this much of the stream after the hole (gravity and
+        field averaged in the first sample's frame through the gyro; :func:`.filter.bridge_gap`).
+        One stride (1 s) averages out the accelerations of walking; 0: the one sample after
+        the hole (TRIAD). Batch runs look this far ahead at each hole.
     """
 
     acc_noise: float = 5e-2
@@ -128,6 +134,7 @@ class ESKFParams:
     rest_uses_acc: bool = False
     bias_update: str = "always"
     mag_bias_gain: str = "vertical"
+    gap_window_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
