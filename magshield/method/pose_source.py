@@ -354,6 +354,34 @@ def _flags_kernel_source(R_GB, C, ok, k, out):
             out[b, i] = f
 
 
+def _stream_flags_source(acc, gyr, mag, eps_m, missing_norm, R_GB_prev, C, k, use_pose, okm,
+                         out):
+    """One streaming frame of the detector for one body, as ``FusionStream.flags``: returns
+    False (``out`` unspecified) when any of acc, gyr, mag (6, 3) is not finite; otherwise
+    writes the detector's flags into out (6,): the norm test ``| |m| - 1 | < eps_m``, and with
+    ``use_pose`` the pose-aware rule on the previous bones R_GB_prev (1, 6, 3, 3)
+    (coefficients C (6, nseg, 3), neighbourhood k), where a missing magnetometer sample (norm
+    < ``missing_norm``) counts as clean for the neighbours and is refused itself.
+    okm (1, 6) bool: scratch."""
+    for i in range(NUM_IMUS):
+        for a in range(3):
+            if not (acc[i, a] - acc[i, a] == 0.0 and gyr[i, a] - gyr[i, a] == 0.0
+                    and mag[i, a] - mag[i, a] == 0.0):
+                return False
+    for i in range(NUM_IMUS):
+        n = np.sqrt(mag[i, 0] * mag[i, 0] + mag[i, 1] * mag[i, 1] + mag[i, 2] * mag[i, 2])
+        ok = abs(n - 1.0) < eps_m
+        out[i] = ok
+        okm[0, i] = ok or n < missing_norm
+    if use_pose:
+        _flags_jit(R_GB_prev, C, okm, k, out.reshape(1, NUM_IMUS))
+        for i in range(NUM_IMUS):
+            n = np.sqrt(mag[i, 0] * mag[i, 0] + mag[i, 1] * mag[i, 1] + mag[i, 2] * mag[i, 2])
+            if n < missing_norm:
+                out[i] = False
+    return True
+
+
 def _pose_hook_source(k, R_prev, flags_in, fdata, idata, out):
     """Flags hook of the ESKF's compiled time loop (:class:`magshield.method.eskf.FlagsHook`):
     bones ``R_GB = R_prev @ R_SB`` of the previous frame -> :func:`_flags_kernel_source`.
@@ -402,6 +430,21 @@ def _pose_hook():
     if _POSE_HOOK is None:
         _POSE_HOOK = compile_flags_hook(_pose_hook_source)
     return _POSE_HOOK
+
+
+_STREAM_FLAGS = None
+
+
+def stream_flags_kernel():
+    """The compiled one-frame detector :func:`_stream_flags_source` (numba), or None."""
+    global _STREAM_FLAGS
+    if _get_flags_kernel() is None:
+        return None
+    if _STREAM_FLAGS is None:
+        import numba
+
+        _STREAM_FLAGS = numba.njit(cache=True)(_stream_flags_source)
+    return _STREAM_FLAGS
 
 
 def _get_flags_kernel():

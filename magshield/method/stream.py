@@ -5,6 +5,12 @@ and the streaming corrector (:class:`~.corrector.inference.StreamingCorrector`).
 a recording gives the numbers of ``run_method(rec, "magshield")`` frame for frame (the corrector's
 LSTM runs in numpy float32 here and in torch in the batch path: equal to ~1e-4 rad).
 
+Speed: for the usual frame (ESKF base with numba, the ``imu`` pose source or none, every IMU
+initialised, finite samples) :meth:`MagShieldStream.step` runs five compiled calls (detector,
+ESKF step, readings + features, LSTM, correction) with little Python between them; any other
+frame (the first, a NaN sample, a bad timestamp, another base or pose source) takes the general
+path, which shares all state with it. Figures: ``bench/bench_stream.py``.
+
 Example::
 
     from magshield import MagShieldStream
@@ -21,11 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from ..constants import LEAF_INDICES
+from ..constants import GRAVITY_W, LEAF_INDICES, NUM_IMUS
 from ..skeleton import Skeleton
 from .corrector.inference import StreamingCorrector, YawCorrector, get_corrector
+from .detector import MAG_MISSING_NORM
+from .eskf.filter import ESKF
 from .params import MagShieldParams
 from .pipeline import FusionStream
+from .pose_source import FrameReadings, ImuPoseSource, stream_flags_kernel
 
 
 @dataclass
@@ -75,10 +84,20 @@ class MagShieldStream:
         self.R_SB = self.fusion.R_SB
         self._correct = StreamingCorrector(self.corrector, R_SB=self.R_SB,
                                            params=self.params.corrector)
+        self._fast = _FastFrame.build(self)
 
     def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
              t: float) -> StreamFrame:
         """One frame: raw (6, 3) acc_S (m/s^2), gyr_S (rad/s), mag_S (normalised) at t (s)."""
+        if self._fast is not None:
+            out = self._fast.step(acc_S, gyr_S, mag_S, t)
+            if out is not None:
+                return out
+        return self.step_general(acc_S, gyr_S, mag_S, t)
+
+    def step_general(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
+                     t: float) -> StreamFrame:
+        """:meth:`step` without the compiled fast path (the reference; same state)."""
         fr = self.fusion.step(acc_S, gyr_S, mag_S, t)
         mag_used = self.fusion.mag_used.copy()
         valid = self.fusion.valid.copy()
@@ -92,3 +111,103 @@ class MagShieldStream:
                            detector_flag=np.asarray(self.fusion.last_flags, bool).copy(),
                            disturbed=disturbed, weight=float(w), delta=delta, valid=valid)
 
+
+
+_LEAVES = list(LEAF_INDICES)
+
+
+def _as_frame(x: np.ndarray) -> np.ndarray:
+    """(6, 3) float64 C-contiguous (no copy when it already is)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(x, dtype=float)
+
+
+class _FastFrame:
+    """The compiled path of :meth:`MagShieldStream.step` (see the module docstring).
+
+    It runs the same operations as the general path, in compiled code, on the same state
+    objects (FusionStream, ESKF, StreamingCorrector); ``step`` returns None, having changed
+    nothing, where the general path must take the frame.
+    """
+
+    def __init__(self, stream: MagShieldStream, flags_kernel) -> None:
+        self.stream = stream
+        self.fusion = stream.fusion
+        self.filter = stream.fusion.filter
+        self.correct = stream._correct
+        self.flags_kernel = flags_kernel
+        pose = self.fusion.pose
+        self.use_pose = pose is not None
+        self.C = np.ascontiguousarray(pose.C_imus if pose is not None
+                                      else np.zeros((NUM_IMUS, 1, 3)))
+        self.k = int(self.fusion.detector_params.k)
+        self.eps_m = float(self.fusion.detector_params.eps_m)
+        self.R_SB = np.ascontiguousarray(self.fusion.R_SB, dtype=float)
+        self.R_SB_feat = self.correct._R_SB_k
+        self.bone = self.correct._bone
+        self.okm = np.zeros((1, NUM_IMUS), bool)
+        self.g_W = np.ascontiguousarray(GRAVITY_W, dtype=float)
+
+    @classmethod
+    def build(cls, stream: MagShieldStream) -> _FastFrame | None:
+        """The fast path for this stream, or None where it does not apply."""
+        fus = stream.fusion
+        if not (type(fus.filter) is ESKF and fus.batch == () and fus.mag_until_s is None
+                and stream._correct._K is not None):
+            return None
+        if fus.pose is not None and type(fus.pose) is not ImuPoseSource:
+            return None
+        kern = stream_flags_kernel()
+        if kern is None or fus.R_SB.shape != (NUM_IMUS, 3, 3):
+            return None
+        if stream._correct._bone and not np.array_equal(stream._correct._R_SB_k, fus.R_SB):
+            return None
+        return cls(stream, kern)
+
+    def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
+             t: float) -> StreamFrame | None:
+        fus = self.fusion
+        prev = fus.prev
+        st = self.filter.state
+        if prev is None or not st.all_initialised:
+            return None
+        a, g, m = _as_frame(acc_S), _as_frame(gyr_S), _as_frame(mag_S)
+        if a.shape != (NUM_IMUS, 3) or g.shape != (NUM_IMUS, 3) or m.shape != (NUM_IMUS, 3):
+            return None
+        t = float(t)
+        R_prev = prev.R_GB
+        if not (type(R_prev) is np.ndarray and R_prev.flags.c_contiguous
+                and R_prev.shape == (NUM_IMUS, 3, 3)):
+            R_prev = np.ascontiguousarray(R_prev, dtype=float)
+        flags = np.empty(NUM_IMUS, bool)
+        if not self.flags_kernel(a, g, m, self.eps_m, MAG_MISSING_NORM,
+                                 R_prev.reshape(1, NUM_IMUS, 3, 3), self.C, self.k,
+                                 self.use_pose, self.okm, flags):
+            return None  # a non-finite sample
+        R_GS = self.filter.step_clean(a, g, m, t, flags)
+        if R_GS is None:
+            return None
+        # Fusion readings (uncorrected: what the detector reads next frame) and features.
+        R_GB = np.empty((NUM_IMUS, 3, 3))
+        acc_G = np.empty((NUM_IMUS, 3))
+        gyr_G = np.empty((NUM_IMUS, 3))
+        cor = self.correct
+        finite = cor._K.readings_features(R_GS, a, g, st.b_acc, st.b_gyr, self.R_SB, self.g_W,
+                                          self.bone, R_GB, acc_G, gyr_G, cor.feature)
+        fus.prev = FrameReadings(R_GS=R_GS.copy(), R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G, t=t)
+        fus.last_flags = flags
+        fus.frame_index += 1
+        disturbed = not flags.all()
+        # The corrector (its timestamps as StreamingCorrector.step keeps them).
+        dt = 0.0 if cor._t_last is None else max(t - cor._t_last, 0.0)
+        cor._t_last = t
+        R_c, a_c, g_c, R_GB_c, w, usable = cor.step_features(R_GS, acc_G, gyr_G, disturbed, dt,
+                                                             finite, self.R_SB)
+        valid = np.ones(NUM_IMUS, bool)
+        if not usable:
+            valid[_LEAVES] = False
+        return StreamFrame(t=t, R_GS=R_c, R_GB=R_GB_c, acc_G=a_c, gyr_G=g_c,
+                           mag_used=self.filter.last_mag_used.copy(), detector_flag=flags.copy(),
+                           disturbed=disturbed, weight=float(w), delta=cor.delta.copy(),
+                           valid=valid)

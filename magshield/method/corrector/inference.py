@@ -4,11 +4,14 @@
   ``(T, 63)`` or ``(B, T, 63)`` through torch (``precision="bfloat16"`` uses CPU autocast, several
   times faster on CPUs with AMX / AVX-512 BF16, ~1e-3 rad from float32).
 - ``YawCorrector.stream()`` gives a :class:`CorrectorStream` whose ``step(feature)`` takes one frame
-  and carries the LSTM state. It runs the same float32 weights in numpy (one fused matrix-vector
-  product per LSTM layer), which at batch 1 is faster than a torch call per frame; it agrees
-  with ``predict`` to float32 round-off (tested).
+  and carries the LSTM state. It runs the same float32 weights in one compiled call per frame
+  (:class:`~magshield.method.lstm_kernel.FastLSTM`, numba) or, without numba or with
+  ``MAGSHIELD_NUMPY=1``, in numpy (:class:`~magshield.method.lstm_numpy.NumpyLSTM`, the
+  reference: one fused matrix-vector product per layer); at batch 1 both are faster than a torch
+  call per frame, and both agree with ``predict`` to float32 round-off (tested).
 - :class:`StreamingCorrector` is the whole correction stage for live use: features, network,
-  weight and the rotation of the leaves, one frame at a time.
+  weight and the rotation of the leaves, one frame at a time (compiled features and correction,
+  :mod:`.kernels`, when the network takes the layout they compute; numpy otherwise).
 - :func:`correct_readings` is the batch version on a :class:`~magshield.readings.Readings`.
 """
 
@@ -23,7 +26,8 @@ import torch
 
 from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES
 from ...readings import Readings
-from ..lstm_numpy import NumpyLSTM
+from ..lstm_kernel import WEIGHT_DTYPES, FastLSTM, make_lstm
+from . import kernels as _kernels
 from .features import NUM_FEATURES, bone_orientations, corrector_features
 from .model import CheckpointError, YawCorrectorNet, load_checkpoint
 from .weight import WeightSchedule, any_disturbed, apply_yaw_correction, corrector_weight
@@ -73,16 +77,18 @@ class YawCorrector:
                 out[a : a + batch_size] = np.arctan2(cs[..., 1], cs[..., 0])
         return out[0] if single else out
 
-    def stream(self) -> CorrectorStream:
-        """A fresh per-frame predictor (zero LSTM state)."""
-        return CorrectorStream(self.net)
+    def stream(self, weights: str = "float32") -> CorrectorStream:
+        """A fresh per-frame predictor (zero LSTM state); weights: storage of the LSTM's gate
+        matrices, ``float32`` or ``float16`` (see :class:`CorrectorParams`)."""
+        return CorrectorStream(self.net, weights)
 
 
 class CorrectorStream:
-    """Per-frame inference with the LSTM state carried between calls (numpy, float32)."""
+    """Per-frame inference with the LSTM state carried between calls (float32; compiled when
+    numba is there, else numpy)."""
 
-    def __init__(self, net: YawCorrectorNet) -> None:
-        self._lstm = NumpyLSTM.from_module(net, net.config.hidden, net.config.num_layers)
+    def __init__(self, net: YawCorrectorNet, weights: str = "float32") -> None:
+        self._lstm = make_lstm(net, net.config.hidden, net.config.num_layers, weights)
 
     def reset(self) -> None:
         """Forget the past: zero LSTM state."""
@@ -103,7 +109,11 @@ class CorrectorParams:
     force_weight: None (the schedule decides) or a fixed weight in [0, 1] on every frame (the
         "corrector forced on" ablation is 1.0);
     weights: checkpoint path, None = the shipped weights;
-    precision: "float32" or "bfloat16" (batch inference only).
+    precision: "float32" or "bfloat16" (batch inference only);
+    stream_weights: storage of the streaming LSTM's gate matrices: "float32" (the default:
+        streaming equals batch to float32 round-off) or "float16" (half the memory read per
+        frame, faster where that is the bottleneck; the angles move by the weights' rounding,
+        ~5e-4 rad on the shipped corrector: ``bench/bench_stream.py``). Arithmetic is float32.
     """
 
     schedule: str = "paper"
@@ -111,6 +121,7 @@ class CorrectorParams:
     force_weight: float | None = None
     weights: str | None = None
     precision: str = "float32"
+    stream_weights: str = "float32"
 
     def __post_init__(self) -> None:
         self.weight_schedule()  # names a bad schedule / ramp now, not mid-run
@@ -121,6 +132,9 @@ class CorrectorParams:
         if self.precision not in _PRECISIONS:
             raise ValueError(f"corrector parameter precision must be one of {_PRECISIONS}, "
                              f"got {self.precision!r}")
+        if self.stream_weights not in WEIGHT_DTYPES:
+            raise ValueError(f"corrector parameter stream_weights must be one of "
+                             f"{WEIGHT_DTYPES}, got {self.stream_weights!r}")
 
     def weight_schedule(self) -> WeightSchedule:
         s = WeightSchedule.named(self.schedule)
@@ -150,12 +164,28 @@ class StreamingCorrector:
         self.corrector = corrector
         self.params = params or CorrectorParams()
         self.schedule = self.params.weight_schedule()
-        self.stream = corrector.stream()
+        self.stream = corrector.stream(self.params.stream_weights)
         self.R_SB = R_SB if corrector.config.orientation_frame == "bone" else None
         self.w = 0.0
         self.delta = np.zeros(NUM_LEAVES)
         self._t_last: float | None = None
         self._prev_disturbed = False
+        # Compiled path: the LSTM compiled and the network's inputs the kernels' layout.
+        lstm = self.stream._lstm
+        self._K = _kernels.get() if isinstance(lstm, FastLSTM) else None
+        if self._K is not None and (corrector.config.num_features != _kernels.FEATURE_LAYOUT[0]
+                                    or lstm.num_inputs != _kernels.FEATURE_LAYOUT[0]):
+            self._K = None
+        if self._K is not None:
+            self._lstm = lstm
+            self._bone = self.R_SB is not None
+            self._R_SB_k = np.ascontiguousarray(
+                np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)) if self.R_SB is None
+                else np.asarray(self.R_SB, float))
+            self._eye = np.ascontiguousarray(np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)))
+            self.feature = np.zeros(lstm.num_inputs, np.float32)
+            self._cs = np.zeros(lstm.num_outputs, np.float32)
+            self._R_tmp = np.empty((NUM_IMUS, 3, 3))
 
     def step(self, R_GS: np.ndarray, acc_G: np.ndarray, gyr_G: np.ndarray, disturbed: bool,
              t: float, usable: bool = True
@@ -171,20 +201,58 @@ class StreamingCorrector:
         else:
             dt = max(t - self._t_last, 0.0)
         self._t_last = t
+        K = self._K
+        if K is not None:
+            R = np.ascontiguousarray(R_GS, dtype=float)
+            a = np.ascontiguousarray(acc_G, dtype=float)
+            g = np.ascontiguousarray(gyr_G, dtype=float)
+            if R.shape == (NUM_IMUS, 3, 3) and a.shape == g.shape == (NUM_IMUS, 3):
+                finite = K.features(R, a, self._R_SB_k, self._bone, self._R_tmp, self.feature)
+                R_c, a_c, g_c, _, w, usable = self.step_features(
+                    R, a, g, disturbed, dt, bool(usable) and finite, self._eye)
+                return R_c, a_c, g_c, self.delta.copy(), w, usable
         R_GB = bone_orientations(R_GS, self.R_SB)
         feat = corrector_features(R_GB, acc_G)
         usable = bool(usable) and bool(np.isfinite(feat).all())
         if usable:
             self.delta = self.stream.step(feat)
-            flag = self._prev_disturbed if self.schedule.flag_delay_frames else bool(disturbed)
-            self._prev_disturbed = bool(disturbed)
-            step = dt / self.schedule.ramp_s  # frame 0 stands for no time (frame_intervals)
-            self.w = float(np.clip(self.w + (step if flag else -step), 0.0, 1.0))
+            self._update_weight(disturbed, dt)
         w = self.w if self.params.force_weight is None else float(self.params.force_weight)
         R, a, g, _ = apply_yaw_correction(
             R_GS[None], acc_G[None], gyr_G[None], self.delta[None], np.array([w])
         )
         return R[0], a[0], g[0], self.delta.copy(), w, usable
+
+    def _update_weight(self, disturbed: bool, dt: float) -> None:
+        """The weight after a usable frame of interval dt (s) with these flags."""
+        flag = self._prev_disturbed if self.schedule.flag_delay_frames else bool(disturbed)
+        self._prev_disturbed = bool(disturbed)
+        step = dt / self.schedule.ramp_s  # frame 0 stands for no time (frame_intervals)
+        self.w = min(max(self.w + (step if flag else -step), 0.0), 1.0)
+
+    def step_features(self, R_GS: np.ndarray, acc_G: np.ndarray, gyr_G: np.ndarray,
+                      disturbed: bool, dt: float, usable: bool, R_SB_out: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, bool]:
+        """The compiled path's rest of :meth:`step` once ``self.feature`` holds this frame's
+        features: network (usable frames only), weight, correction. R_GS (6, 3, 3), acc_G,
+        gyr_G (6, 3) float64 C-contiguous; dt: the frame's interval, s (the caller keeps the
+        timestamps); R_SB_out (6, 3, 3): the calibration for the returned bone orientations.
+        Returns corrected (R_GS, acc_G, gyr_G, R_GB = R_GS @ R_SB_out), the weight, usable.
+        Only with the compiled kernels (``self._K``)."""
+        if usable:
+            self._lstm.step_into(self.feature, self._cs)
+            self._update_weight(disturbed, dt)
+        w = self.w if self.params.force_weight is None else float(self.params.force_weight)
+        R_c = np.empty((NUM_IMUS, 3, 3))
+        R_GB = np.empty((NUM_IMUS, 3, 3))
+        a_c = np.empty((NUM_IMUS, 3))
+        g_c = np.empty((NUM_IMUS, 3))
+        delta = self.delta
+        if usable:  # a fresh array: callers may hold the last one
+            delta = self.delta = np.empty(NUM_LEAVES)
+        self._K.correct(self._cs, usable, w, delta, R_GS, acc_G, gyr_G, R_SB_out, R_c, R_GB,
+                        a_c, g_c)
+        return R_c, a_c, g_c, R_GB, w, usable
 
 
 def correct_readings(

@@ -256,6 +256,46 @@ class ESKF:
         self.last_valid, self.last_mag_used = eskf_step(st, self.params, a, g, m, dt, mag_allowed)
         return st.R_GS.reshape(*self.batch_shape, 3, 3)
 
+    def step_clean(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: float,
+                   mag_allowed: np.ndarray) -> np.ndarray | None:
+        """:meth:`step` for the common streaming frame, with less Python around the kernel.
+
+        acc_S, gyr_S, mag_S: (N, 3) float64 C-contiguous, all finite (the caller checked);
+        t: timestamp, s; mag_allowed: (N,) bool C-contiguous. Runs exactly what :meth:`step`
+        runs for such a frame (the compiled kernel, the same symmetrisation) and returns the
+        new R_GS (N, 3, 3), or None, having changed nothing, where :meth:`step` must run
+        instead: no compiled kernel, an IMU not initialised yet, no previous frame, or a
+        timestamp that is not finite and after the previous one (:meth:`step` raises there).
+        The parameters are packed on the first call (a new ``params`` object is noticed).
+        """
+        k = kernels.get()
+        st = self.state
+        if k is None or not st.all_initialised or st.t_last is None:
+            return None
+        if not (t > st.t_last and math.isfinite(t)):
+            return None
+        if getattr(self, "_packed_for", None) is not self.params:
+            self._packed = pack(self.params)
+            self._packed_for = self.params
+            self._use = np.ones((self.n, 3), bool)
+            self._dts = np.empty(self.n)
+        dts = self._dts
+        dts.fill(t - st.t_last)
+        st.t_last = t
+        R_out = np.empty((self.n, 3, 3))
+        used = np.empty(self.n, bool)
+        k.step(st.R_GS, R_out, st.b_acc, st.b_gyr, st.P, st.mem, acc_S, gyr_S, mag_S, True, dts,
+               mag_allowed, self._use, used, self._packed)
+        st.frames += 1
+        if st.frames % 64 == 0:  # as _eskf_core
+            P = st.P
+            P += P.transpose(0, 2, 1)
+            P *= 0.5
+        st.R_GS = R_out
+        self.last_valid = np.ones(self.n, bool)
+        self.last_mag_used = used
+        return R_out
+
     @property
     def R_GS(self) -> np.ndarray:
         return self.state.R_GS.reshape(*self.batch_shape, 3, 3)

@@ -1,0 +1,183 @@
+"""Streaming speed of the whole method (6 IMUs, pose-aware detector, ESKF 'body', corrector) on
+one core, beside the batch path, with where the time goes.
+
+On one simulated recording (walk_turns in the office, consumer sensors) with the shipped
+corrector, all in the same process, pinned to one CPU:
+
+* ``MagShieldStream.step`` (the compiled fast path) and ``step_general`` (the same state
+  through the Python layers: FusionStream, ESKF.step, StreamingCorrector.step), frames/s;
+* the batch path ``run_method(rec, "magshield")`` (compiled ESKF time loop, torch LSTM over
+  the whole sequence), frames/s;
+* the split of one fast frame: detector flags, ESKF step (6 IMUs), readings + features,
+  LSTM, weight + correction, and the Python glue (the rest), microseconds per frame;
+* the LSTM step alone in a tight loop (its weights warm in cache) for comparison;
+* the same with ``stream_weights="float16"`` (the LSTM's gate matrices stored as float16: half
+  the memory per frame), and how far its angles are from the float32 path's on this recording.
+
+The figures move with the machine's load (the LSTM's ~4 MB of float32 weights are read from
+L3 every frame, shared with the other core): the load average is printed before and after.
+
+  OMP_NUM_THREADS=1 python bench/bench_stream.py                  # 3000 frames, CPU 1
+  OMP_NUM_THREADS=1 python bench/bench_stream.py --frames 6000 --cpu 0 --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from types import SimpleNamespace
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _make(rec, weights: str = "float32"):
+    from magshield.method.corrector.inference import CorrectorParams
+    from magshield.method.params import MagShieldParams
+    from magshield.method.stream import MagShieldStream
+
+    params = MagShieldParams(corrector=CorrectorParams(stream_weights=weights))
+    return MagShieldStream(params, calib_R_SB=rec.extras["calib_R_SB"],
+                           calib_p_B=rec.extras["calib_p_B"])
+
+
+def _fps(rec, frames: int, general: bool = False, weights: str = "float32") -> float:
+    s = _make(rec, weights)
+    step = s.step_general if general else s.step
+    warm = 50
+    for k in range(warm):
+        step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
+    t0 = time.perf_counter()
+    for k in range(warm, warm + frames):
+        step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
+    return frames / (time.perf_counter() - t0)
+
+
+def _timed(fn, acc: dict, key: str):
+    def wrapper(*args):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        acc[key] += time.perf_counter() - t0
+        return out
+
+    return wrapper
+
+
+def split(rec, frames: int, weights: str = "float32") -> dict[str, float]:
+    """Microseconds per fast frame by stage (each stage timed around its call)."""
+    s = _make(rec, weights)
+    for k in range(50):
+        s.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
+    f = s._fast
+    if f is None:
+        raise SystemExit("the fast path does not apply here (numba missing?)")
+    acc = dict.fromkeys(("detector flags", "ESKF step (6 IMUs)", "readings + features", "LSTM",
+                         "weight + correction"), 0.0)
+    f.flags_kernel = _timed(f.flags_kernel, acc, "detector flags")
+    f.filter.step_clean = _timed(f.filter.step_clean, acc, "ESKF step (6 IMUs)")
+    cor = s._correct
+    K = cor._K
+    cor._K = SimpleNamespace(features=K.features,
+                             readings_features=_timed(K.readings_features, acc,
+                                                      "readings + features"),
+                             correct=_timed(K.correct, acc, "weight + correction"))
+    cor._lstm.step_into = _timed(cor._lstm.step_into, acc, "LSTM")
+    upd = cor._update_weight
+    cor._update_weight = _timed(upd, acc, "weight + correction")
+    t0 = time.perf_counter()
+    for k in range(50, 50 + frames):
+        s.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
+    total = time.perf_counter() - t0
+    out = {k: 1e6 * v / frames for k, v in acc.items()}
+    out["Python glue (the rest)"] = 1e6 * total / frames - sum(out.values())
+    out["total"] = 1e6 * total / frames
+    return out
+
+
+def lstm_alone(rec, n: int = 2000, weights: str = "float32") -> float:
+    s = _make(rec, weights)
+    lstm = s._correct._lstm
+    x = np.random.default_rng(0).normal(size=lstm.num_inputs).astype(np.float32)
+    out = np.empty(lstm.num_outputs, np.float32)
+    for _ in range(50):
+        lstm.step_into(x, out)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        lstm.step_into(x, out)
+    return 1e6 * (time.perf_counter() - t0) / n
+
+
+def float16_gap(rec, frames: int) -> float:
+    """Largest difference of the predicted angles (rad), float16 against float32 weights."""
+    a, b = _make(rec), _make(rec, "float16")
+    gap = 0.0
+    for k in range(frames):
+        da = a.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k]).delta
+        db = b.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k]).delta
+        gap = max(gap, float(np.abs(np.angle(np.exp(1j * (da - db)))).max()))
+    return gap
+
+
+def batch_fps(rec, repeat: int = 2) -> float:
+    from magshield.method.pipeline import run_method
+
+    run_method(rec.raw(), "magshield")  # warm (compiles, loads the weights)
+    best = 0.0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run_method(rec.raw(), "magshield")
+        best = max(best, rec.num_frames / (time.perf_counter() - t0))
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=3000, help="frames timed per figure")
+    ap.add_argument("--cpu", type=int, default=1, help="pin to this CPU (-1: do not pin)")
+    ap.add_argument("--repeat", type=int, default=2, help="runs per figure (best is printed)")
+    args = ap.parse_args()
+    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {args.cpu})
+    import torch
+
+    torch.set_num_threads(1)
+    from magshield.sim.clips import make_clip
+    from magshield.sim.simulate import simulate
+
+    rec = simulate(make_clip("walk_turns", duration_s=args.frames / 100.0 + 2), scene="office",
+                   sensor="consumer", seed=100)
+    _fps(rec, 100)  # compile / load everything once
+    print(f"load average before: {_load()}  (2 cores; pinned to CPU {args.cpu})")
+    fast = max(_fps(rec, args.frames) for _ in range(args.repeat))
+    general = max(_fps(rec, args.frames, general=True) for _ in range(args.repeat))
+    batch = batch_fps(rec, args.repeat)
+    print(f"\nwhole method, {args.frames} frames, one core (frames/s, best of {args.repeat}):")
+    print(f"  streaming, MagShieldStream.step (compiled path) {fast:8.0f}")
+    print(f"  streaming, step_general (Python layers)         {general:8.0f}"
+          f"   fast / general = {fast / general:.2f}x")
+    print(f"  batch, run_method(rec, 'magshield')             {batch:8.0f}"
+          f"   streaming / batch = {fast / batch:.2f}x")
+    sp = split(rec, args.frames)
+    print("\nwhere a streaming frame's time goes (us per frame, stages timed around their calls):")
+    for k, v in sp.items():
+        print(f"  {k:28s} {v:7.1f}")
+    print(f"\nLSTM step alone, tight loop (weights warm): {lstm_alone(rec):.1f} us")
+    f16 = max(_fps(rec, args.frames, weights="float16") for _ in range(args.repeat))
+    print(f"\nstream_weights='float16': streaming {f16:.0f} frames/s "
+          f"({f16 / fast:.2f}x float32); LSTM alone {lstm_alone(rec, weights='float16'):.1f} us;"
+          f" angles within {float16_gap(rec, args.frames):.1e} rad of float32's")
+    sp16 = split(rec, args.frames, "float16")
+    print("  split: " + ", ".join(f"{k} {v:.1f}" for k, v in sp16.items()))
+    print(f"load average after: {_load()}")
+    print(f"target >= 5000 frames/s: float32 {'met' if fast >= 5000 else 'MISSED'} "
+          f"({fast:.0f}), float16 weights {'met' if f16 >= 5000 else 'MISSED'} ({f16:.0f})")
+
+
+if __name__ == "__main__":
+    main()

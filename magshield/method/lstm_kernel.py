@@ -1,0 +1,222 @@
+"""The compiled (numba) per-frame LSTM step: the fast twin of :class:`.lstm_numpy.NumpyLSTM`.
+
+:class:`FastLSTM` holds the same float32 weights as :class:`~.lstm_numpy.NumpyLSTM` (the
+normalisation folded into the input layer, each layer's ``[W_ih; W_hh]`` fused) and steps one
+frame in one compiled call with preallocated state and scratch: no Python object per frame
+beyond the output. :class:`~.lstm_numpy.NumpyLSTM` stays the reference; tests compare the two
+(float32 round-off, different summation order: ~1e-6).
+
+Where the time goes: at hidden 256 x 2 layers the two fused gate matrices are 2 x 2 MB of
+float32, more than this machine's 2 MB L2 per core, so every frame streams them from L3; the
+step is memory-bound at ~4 MB per frame (bench/bench_stream.py). ``weights="float16"`` stores
+the two gate matrices as IEEE half precision (converted to float32 in registers, arithmetic
+float32): half the bytes per frame, and outputs that differ from float32 weights by the
+rounding of the weights (~5e-4 rad on the corrector's angles); :class:`~.lstm_numpy.NumpyLSTM`
+with the same rounded weights (:func:`round_weights`) is its reference.
+
+:func:`make_lstm` gives a :class:`FastLSTM` when numba is installed and ``MAGSHIELD_NUMPY`` is
+not set to 1, else the numpy reference; both have ``reset()`` and ``step(x)``.
+"""
+
+from __future__ import annotations
+
+import os
+from types import SimpleNamespace
+
+import numpy as np
+
+from .lstm_numpy import NumpyLSTM
+
+__all__ = ["FastLSTM", "make_lstm", "available", "use_compiled", "round_weights",
+           "WEIGHT_DTYPES"]
+
+#: Storage of the gate matrices: float32 (exact) or float16 (half the memory per frame).
+WEIGHT_DTYPES = ("float32", "float16")
+
+
+def round_weights(ref: NumpyLSTM, weights: str) -> NumpyLSTM:
+    """``ref`` with its gate matrices rounded to ``weights`` storage (in place; returns it)."""
+    if weights not in WEIGHT_DTYPES:
+        raise ValueError(f"LSTM weights must be one of {WEIGHT_DTYPES}, got {weights!r}")
+    if weights == "float16":
+        ref._layers = [(W.astype(np.float16).astype(np.float32), b) for W, b in ref._layers]
+    return ref
+
+
+def _as_f32(x):
+    """A stored weight as float32 (the identity; compiled: half -> float for uint16 bits)."""
+    return np.float32(x)
+
+
+def _lstm_step_source(x, W_in, b_in, W, B, W_out, b_out, h, c, zh, gates, out):
+    """One frame, in place. x (F,) float32 input; W_in (F, H), b_in (H,): input layer (ReLU);
+    W (L, 2H, 4H) float32, or uint16 holding float16 bits, B (L, 4H): per layer
+    ``gates = [z, h] W + B`` (torch gate order i, f, g, o);
+    W_out (H, O), b_out (O,): the head; h, c (L, H) float32: the state, updated in place;
+    zh (2H,), gates (4H,): scratch. Writes the head's output into out (O,) float32."""
+    F = x.shape[0]
+    L = h.shape[0]
+    H = h.shape[1]
+    G = 4 * H
+    O = out.shape[0]
+    # Input layer: z = relu(x W_in + b_in), into the first half of zh.
+    for j in range(H):
+        zh[j] = 0.0
+    for i in range(F):
+        xi = x[i]
+        for j in range(H):
+            zh[j] += xi * W_in[i, j]
+    for j in range(H):
+        v = zh[j] + b_in[j]
+        zh[j] = np.float32(0.0) if v < 0.0 else v  # NaN stays NaN, as np.maximum
+    one = np.float32(1.0)
+    for layer in range(L):
+        for j in range(H):
+            zh[H + j] = h[layer, j]
+        for j in range(G):
+            gates[j] = 0.0
+        for i in range(2 * H):
+            zi = zh[i]
+            for j in range(G):
+                gates[j] += zi * _as_f32(W[layer, i, j])
+        for j in range(G):
+            gates[j] += B[layer, j]
+        for j in range(H):
+            ig = one / (one + np.exp(-gates[j]))
+            fg = one / (one + np.exp(-gates[H + j]))
+            gg = np.tanh(gates[2 * H + j])
+            og = one / (one + np.exp(-gates[3 * H + j]))
+            cc = fg * c[layer, j] + ig * gg
+            c[layer, j] = cc
+            hh = og * np.tanh(cc)
+            h[layer, j] = hh
+            zh[j] = hh
+    for j in range(O):
+        out[j] = 0.0
+    for i in range(H):
+        zi = zh[i]
+        for j in range(O):
+            out[j] += zi * W_out[i, j]
+    for j in range(O):
+        out[j] += b_out[j]
+
+
+_BUILT: SimpleNamespace | None = None
+_TRIED = False
+
+
+def use_compiled() -> bool:
+    """False when ``MAGSHIELD_NUMPY=1`` forces the numpy references (tests compare both)."""
+    return os.environ.get("MAGSHIELD_NUMPY", "") in ("", "0")
+
+
+def _get() -> SimpleNamespace | None:
+    """The compiled step (numba, cached on disk, built on first use), or None."""
+    global _BUILT, _TRIED
+    if not use_compiled():
+        return None
+    if not _TRIED:
+        _TRIED = True
+        try:
+            import numba
+        except ImportError:
+            return None
+        global _as_f32
+        _as_f32 = _as_f32_intrinsic()
+        _BUILT = SimpleNamespace(step=numba.njit(cache=True, nogil=True)(_lstm_step_source))
+    return _BUILT
+
+
+def _as_f32_intrinsic():
+    """numba intrinsic: float32 -> itself; uint16 (float16 bits) -> float32 (``fpext``, which
+    vectorises to ``vcvtph2ps`` where the CPU has F16C)."""
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def as_f32(typingctx, x):
+        if x == types.float32:
+            def codegen(context, builder, signature, args):
+                return args[0]
+        elif x == types.uint16:
+            def codegen(context, builder, signature, args):
+                return builder.fpext(builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
+        else:
+            return None
+        return types.float32(x), codegen
+
+    return as_f32
+
+
+def available() -> bool:
+    """True when the compiled step is in use."""
+    return _get() is not None
+
+
+class FastLSTM:
+    """:class:`~.lstm_numpy.NumpyLSTM`'s network and state, one compiled call per frame.
+
+    Built from a :class:`~.lstm_numpy.NumpyLSTM` (its prepared float32 weights); weights:
+    storage of the gate matrices (:data:`WEIGHT_DTYPES`). ``step(x)`` takes x (F,) and returns
+    the head's output (O,) float32 (a fresh array); ``reset()`` zeroes the state; ``h`` / ``c``
+    (L, H) float32 are the state arrays (updated in place).
+    """
+
+    def __init__(self, ref: NumpyLSTM, weights: str = "float32") -> None:
+        if weights not in WEIGHT_DTYPES:
+            raise ValueError(f"LSTM weights must be one of {WEIGHT_DTYPES}, got {weights!r}")
+        k = _get()
+        if k is None:
+            raise RuntimeError("FastLSTM needs numba (and MAGSHIELD_NUMPY unset)")
+        self._kernel = k.step
+        H = ref._H
+        self._W_in = np.ascontiguousarray(ref._W_in, dtype=np.float32)
+        self._b_in = np.ascontiguousarray(ref._b_in, dtype=np.float32)
+        self.weights = weights
+        W = np.stack([W for W, _ in ref._layers]).astype(np.float32)
+        self._W = np.ascontiguousarray(W if weights == "float32"
+                                       else W.astype(np.float16).view(np.uint16))
+        self._B = np.ascontiguousarray(np.stack([b for _, b in ref._layers]), dtype=np.float32)
+        self._W_out = np.ascontiguousarray(ref._W_out, dtype=np.float32)
+        self._b_out = np.ascontiguousarray(ref._b_out, dtype=np.float32)
+        L = self._W.shape[0]
+        self.num_inputs = self._W_in.shape[0]
+        self.num_outputs = self._W_out.shape[1]
+        self.h = np.zeros((L, H), np.float32)
+        self.c = np.zeros((L, H), np.float32)
+        self._zh = np.zeros(2 * H, np.float32)
+        self._gates = np.zeros(4 * H, np.float32)
+        self._x = np.zeros(self.num_inputs, np.float32)
+
+    @classmethod
+    def from_module(cls, net, hidden: int, num_layers: int, weights: str = "float32"
+                    ) -> FastLSTM:
+        """From a torch module with :class:`~.lstm_numpy.NumpyLSTM`'s key layout."""
+        return cls(NumpyLSTM.from_module(net, hidden, num_layers), weights)
+
+    def reset(self) -> None:
+        """Forget the past: zero LSTM state."""
+        self.h[:] = 0.0
+        self.c[:] = 0.0
+
+    def step_into(self, x: np.ndarray, out: np.ndarray) -> None:
+        """One frame: x (F,) float32 C-contiguous -> out (O,) float32, no checks."""
+        self._kernel(x, self._W_in, self._b_in, self._W, self._B, self._W_out, self._b_out,
+                     self.h, self.c, self._zh, self._gates, out)
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """One frame: input (F,) -> head output (O,) float32."""
+        xx = self._x
+        xx[:] = np.asarray(x, dtype=np.float32).reshape(self.num_inputs)
+        out = np.empty(self.num_outputs, np.float32)
+        self.step_into(xx, out)
+        return out
+
+
+def make_lstm(net, hidden: int, num_layers: int, weights: str = "float32"
+              ) -> FastLSTM | NumpyLSTM:
+    """The per-frame LSTM of a torch module: compiled when available, else the numpy one
+    (with the gate matrices rounded to ``weights`` storage, the same numbers)."""
+    ref = NumpyLSTM.from_module(net, hidden, num_layers)
+    return FastLSTM(ref, weights) if available() else round_weights(ref, weights)
