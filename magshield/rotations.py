@@ -14,10 +14,34 @@ import numpy as np
 _EPS = 1e-12
 
 
+#: Widest last axis :func:`norm_last` sums itself (numpy reduces so short an axis in order).
+_NORM_LAST_MAX = 4
+
+
+def norm_last(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, (..., n) -> (...): the same bits as
+    ``np.linalg.norm(v, axis=-1)`` (for n <= 4 the squares are summed in order, as numpy's
+    reduction does, without its per-row overhead: ~10x faster on (T, 24, 4) arrays)."""
+    v = np.asarray(v, dtype=float)
+    n = v.shape[-1] if v.ndim else 0
+    if not 1 <= n <= _NORM_LAST_MAX:
+        return np.linalg.norm(v, axis=-1)
+    s = v[..., 0] * v[..., 0]
+    if n > 1:
+        sq = np.empty_like(s)
+        for i in range(1, n):
+            np.multiply(v[..., i], v[..., i], out=sq)
+            s += sq
+    return np.sqrt(s, out=s) if s.ndim else np.sqrt(s)
+
+
 def normalize(v: np.ndarray, axis: int = -1, eps: float = _EPS) -> np.ndarray:
     """Unit vectors along ``axis``; zero vectors stay zero (no division by zero)."""
     v = np.asarray(v, dtype=float)
-    n = np.linalg.norm(v, axis=axis, keepdims=True)
+    if v.ndim and axis in (-1, v.ndim - 1):
+        n = norm_last(v)[..., None]
+    else:
+        n = np.linalg.norm(v, axis=axis, keepdims=True)
     return v / np.maximum(n, eps)
 
 
@@ -148,7 +172,7 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     q = normalize(q)
     q = np.where(q[..., :1] < 0, -q, q)
     v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1)
+    s = norm_last(v)
     angle = 2.0 * np.arctan2(s, q[..., 0])
     small = s < 1e-9
     scale = np.where(small, 2.0 / np.maximum(q[..., 0], _EPS), angle / np.where(small, 1.0, s))

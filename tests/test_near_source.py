@@ -208,6 +208,50 @@ def test_room_exit_distance_and_time_on_points():
     assert room_exit(lo, hi, pts[:15], t[:15], ("p",)) is None
 
 
+def _room_exit_everywhere(lo, hi, p, t, names, tol):
+    """room_exit's definition computed on every frame (what the fast path must reproduce)."""
+    below, above = np.maximum(lo - p, 0.0), np.maximum(p - hi, 0.0)
+    d = np.linalg.norm(below + above, axis=-1)
+    per_frame = d.max(axis=1)
+    out = per_frame > tol
+    if not out.any():
+        return None
+    f = int(np.argmax(per_frame))
+    k = int(np.argmax(d[f]))
+    excess = above[f, k] - below[f, k]
+    ax = int(np.argmax(np.abs(excess)))
+    frames = np.flatnonzero(out)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return {"max_outside_m": float(per_frame[f]), "t_max_s": float(t[f]), "point": names[k],
+            "side": ("+" if excess[ax] > 0 else "-") + "xyz"[ax],
+            "t_first_s": float(t[frames[0]]), "t_last_s": float(t[frames[-1]]),
+            "frames": int(len(frames)), "time_outside_s": float(len(frames) * dt)}
+
+
+def test_room_exit_equals_its_definition_on_every_frame():
+    """Only frames with a point past the walls' half-tolerance band are measured; the report is
+    the one a distance on every frame gives, points at the tolerance's edge included."""
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([-1.0, -2.0, 0.0]), np.array([1.0, 2.0, 3.0])
+    seen = {"none": 0, "exit": 0}
+    for trial in range(300):
+        T, K = int(rng.integers(1, 40)), int(rng.integers(1, 5))
+        tol = (1e-3, 0.0, 0.02)[trial % 3]
+        p = rng.uniform(lo - 0.02, hi + 0.02, size=(T, K, 3))
+        if trial % 2:
+            p = np.clip(p, lo - 1.2 * tol, hi + 1.2 * tol)  # near the tolerance's edge
+        if trial % 5 == 0:
+            edge = rng.random(p.shape) < 0.3
+            p[edge] = (hi + rng.choice([0.0, 0.5, 0.58, 1.0], size=3) * tol)[
+                np.nonzero(edge)[-1]]
+        t = np.arange(T) / 100.0
+        names = tuple("abcd"[:K])
+        ref = _room_exit_everywhere(lo, hi, p, t, names, tol)
+        assert room_exit(lo, hi, p, t, names, tolerance_m=tol) == ref, trial
+        seen["none" if ref is None else "exit"] += 1
+    assert min(seen.values()) > 50  # both outcomes exercised
+
+
 def test_small_room_long_walk_is_reported_and_can_be_grown():
     clip = _walk(T=200, speed=3.0, turn=0.0)  # 6 m along +x
     small = Scene("small", room_size_m=(0.5, 10.0, 3.0))

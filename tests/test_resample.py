@@ -105,3 +105,33 @@ def test_spline_rows_interpolates_and_matches_its_fallback(compiled, monkeypatch
         np.testing.assert_allclose(spline_rows(yy, np.arange(float(n))), yy, atol=1e-12)
     with pytest.raises(ValueError, match="positions"):
         spline_rows(y, np.array([250.0]))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_fused_quaternion_passes_equal_the_step_by_step_ones(compiled, monkeypatch):
+    """normalize + continuous_quat in one pass, continuity written into wider rows, and the
+    spline resampler built on them give exactly the numbers of the separate steps."""
+    from magshield.rotations import normalize
+    from magshield.sim import _kernels
+    from magshield.sim.clips.resample import spline_rows
+
+    if not compiled:
+        monkeypatch.setenv("MAGSHIELD_SIM_NUMPY", "1")
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(400, 24, 4)) * rng.lognormal(size=(400, 24, 1))
+    y = np.concatenate([q.reshape(400, 96), rng.normal(size=(400, 3))], axis=1)
+    ref = _kernels.continuous_quat(normalize(y[:, :96].reshape(400, 24, 4)))
+    assert np.array_equal(_kernels.normalize_continuous(y, 24), ref)
+    rows = np.full((400, 99), 7.0)
+    _kernels.continuous_quat_into(q, rows)
+    assert np.array_equal(rows[:, :96], _kernels.continuous_quat(q).reshape(400, 96))
+    assert np.all(rows[:, 96:] == 7.0)
+
+    clip = make_clip("walk_turns", duration_s=3.0, fps=120.0, seed=1)
+    out = resample_clip(clip, 100.0, rotation="spline")
+    T = clip.num_frames
+    yy = np.concatenate([_kernels.continuous_quat(clip.joint_q).reshape(T, 96), clip.trans], 1)
+    s = spline_rows(yy, np.arange(out.num_frames) / 100.0 * 120.0)
+    q_ref = _kernels.continuous_quat(normalize(s[:, :96].reshape(-1, 24, 4)))
+    q_ref = q_ref / np.linalg.norm(q_ref, axis=-1, keepdims=True)  # MotionClip's normalisation
+    assert np.array_equal(out.joint_q, q_ref) and np.array_equal(out.trans, s[:, 96:])

@@ -103,3 +103,20 @@ def test_quat_to_R_scaled_is_the_norm_squared_times_the_rotation():
     n2 = (u * u).sum(-1)[..., None, None]
     np.testing.assert_allclose(quat_to_R_scaled(u), n2 * quat_to_matrix(u), rtol=1e-12,
                                atol=1e-12)
+
+
+def test_norm_last_is_numpys_norm_bit_for_bit(rng):
+    """The fast norm over the last axis gives np.linalg.norm's exact bits, any layout."""
+    base = rng.normal(size=(301, 7, 9)) * rng.lognormal(sigma=3.0, size=(301, 7, 1))
+    cases = [base[..., :4], base[..., 2:5], np.ascontiguousarray(base[..., :4]),
+             np.asfortranarray(base[..., :3]), base[::-2, :, :2], base[0, 0, :4], base[..., :1],
+             base[..., :9], np.zeros((5, 4)), np.zeros((3, 0))]
+    for v in cases:
+        ref = np.linalg.norm(v, axis=-1)
+        got = rot.norm_last(v)
+        assert got.shape == ref.shape and np.array_equal(got, ref), v.shape
+    q = base[..., :4]
+    assert np.array_equal(rot.normalize(q), q / np.linalg.norm(q, axis=-1, keepdims=True))
+    assert np.array_equal(rot.normalize(q, axis=1),
+                          q / np.linalg.norm(q, axis=1, keepdims=True))
+    assert np.array_equal(rot.normalize(np.zeros((2, 3))), np.zeros((2, 3)))

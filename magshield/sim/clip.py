@@ -15,7 +15,8 @@ import numpy as np
 
 from ..constants import NUM_JOINTS
 from ..errors import ClipError
-from ..rotations import quat_to_matrix
+from ..rotations import norm_last, quat_to_matrix
+from ._kernels import unit_quat_inplace
 
 
 @dataclass
@@ -50,9 +51,16 @@ class MotionClip:
             raise ClipError(f"{where}: {T} frame(s), need at least 2")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise ClipError(f"{where}: fps must be positive, got {self.fps}")
-        if not (np.all(np.isfinite(self.joint_q)) and np.all(np.isfinite(self.trans))):
+        if not np.all(np.isfinite(self.trans)):
             raise ClipError(f"{where}: joint_q / trans contain NaN or inf")
-        self.joint_q /= np.linalg.norm(self.joint_q, axis=-1, keepdims=True)
+        done = unit_quat_inplace(self.joint_q)  # one compiled pass: check, then normalise
+        if done is None:
+            if not np.all(np.isfinite(self.joint_q)):
+                done = False
+            else:
+                self.joint_q /= norm_last(self.joint_q)[..., None]  # = np.linalg.norm's bits
+        if done is False:
+            raise ClipError(f"{where}: joint_q / trans contain NaN or inf")
 
     @property
     def num_frames(self) -> int:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..constants import TRUE_DISTURBED_ANGLE_DEG, TRUE_DISTURBED_NORM_TOL
+from ..rotations import norm_last
 
 
 def disturbance_truth(
@@ -48,9 +49,9 @@ def disturbance_truth(
         raise ValueError("B_W contains NaN or inf (a position inside a source?)")
     if norm_tol < 0 or angle_deg < 0:
         raise ValueError(f"thresholds must be >= 0, got norm_tol={norm_tol}, angle_deg={angle_deg}")
-    ratio = np.linalg.norm(B, axis=-1) / e_norm
+    ratio = norm_last(B) / e_norm
     # atan2(|B x E|, B . E) is accurate at small and near-pi angles (arccos is not).
-    angle = np.arctan2(np.linalg.norm(np.cross(B, E), axis=-1), B @ E)
+    angle = np.arctan2(norm_last(np.cross(B, E)), B @ E)
     cross_z = E[0] * B[..., 1] - E[1] * B[..., 0]
     dot_h = E[0] * B[..., 0] + E[1] * B[..., 1]
     heading = np.arctan2(cross_z, dot_h)

@@ -88,7 +88,9 @@ def smooth_clip_arrays(joint_q: np.ndarray, trans: np.ndarray, fps: float,
     if sigma_s <= 0:
         return joint_q, trans
     T, nj = joint_q.shape[:2]
-    y = np.concatenate([_hemisphere_align(joint_q).reshape(T, nj * 4), trans], axis=1)
+    y = np.empty((T, nj * 4 + 3))
+    _kernels.continuous_quat_into(joint_q, y)  # = _hemisphere_align, written in place
+    y[:, nj * 4:] = trans
     y = _kernels.gaussian_rows(y, sigma_s * fps)  # scipy's gaussian_filter1d, "nearest"
     q = y[:, :nj * 4].reshape(T, nj, 4)
     return q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None], y[:, nj * 4:]

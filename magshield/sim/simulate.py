@@ -46,6 +46,7 @@ import numpy as np
 
 from ..constants import DEFAULT_RATE_HZ, IMU_NAMES, MAX_RATE_HZ, SMPL_JOINT_NAMES
 from ..recording import Recording
+from ..rotations import norm_last
 from ..skeleton import Skeleton, default_skeleton
 from .clip import MotionClip
 from .disturbance import disturbance_truth
@@ -189,20 +190,36 @@ def room_exit(lo: np.ndarray, hi: np.ndarray, points_W: np.ndarray, t: np.ndarra
     and ``side`` (the wall crossed at the worst frame, e.g. ``"+x"``).
     """
     p = np.asarray(points_W, dtype=float)
-    below, above = np.maximum(lo - p, 0.0), np.maximum(p - hi, 0.0)
-    d = np.linalg.norm(below + above, axis=-1)  # (T, K), 0 inside
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    # A point within tolerance / 2 of the box on every axis is at most 0.87 tolerance from it, so
+    # only frames with a point beyond that need the distance (none, usually); the report is the
+    # same as computing it everywhere (other frames cannot be outside or hold the maximum).
+    margin = 0.5 * tolerance_m
+    near_wall = np.zeros(p.shape[0], dtype=bool)  # (T,) frames with a point past lo/hi -+ margin
+    for i in range(3):
+        c = p[..., i]  # (T, K); one column at a time is ~7x faster than reducing (T, K, 3)
+        if c.min() < lo[i] - margin:
+            near_wall |= (c < lo[i] - margin).any(axis=1)
+        if c.max() > hi[i] + margin:
+            near_wall |= (c > hi[i] + margin).any(axis=1)
+    idx = np.flatnonzero(near_wall)
+    if idx.size == 0:
+        return None
+    q = p[idx]
+    below, above = np.maximum(lo - q, 0.0), np.maximum(q - hi, 0.0)
+    d = norm_last(below + above)  # (n, K), 0 inside
     per_frame = d.max(axis=1)
     out = per_frame > tolerance_m
     if not out.any():
         return None
-    f = int(np.argmax(per_frame))
-    k = int(np.argmax(d[f]))
-    excess = above[f, k] - below[f, k]
+    i = int(np.argmax(per_frame))
+    f, k = int(idx[i]), int(np.argmax(d[i]))
+    excess = above[i, k] - below[i, k]
     ax = int(np.argmax(np.abs(excess)))
-    frames = np.flatnonzero(out)
+    frames = idx[out]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     return {
-        "max_outside_m": float(per_frame[f]), "t_max_s": float(t[f]), "point": names[k],
+        "max_outside_m": float(per_frame[i]), "t_max_s": float(t[f]), "point": names[k],
         "side": ("+" if excess[ax] > 0 else "-") + "xyz"[ax],
         "t_first_s": float(t[frames[0]]), "t_last_s": float(t[frames[-1]]),
         "frames": int(len(frames)), "time_outside_s": float(len(frames) * dt),

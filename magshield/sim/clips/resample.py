@@ -7,8 +7,8 @@ import copy
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ...rotations import normalize, quat_slerp
-from .._kernels import continuous_quat
+from ...rotations import quat_slerp
+from .._kernels import continuous_quat, continuous_quat_into, normalize_continuous
 from ..clip import ClipError, MotionClip
 
 
@@ -39,8 +39,8 @@ def resample_clip(clip: MotionClip, rate_hz: float, *, rotation: str = "slerp") 
         raise ClipError(f"clip {clip.name!r}: {clip.duration_s:.4f} s is too short for "
                         f"{rate_hz} Hz")
     t_new = np.arange(n_new) / rate_hz
-    q = continuous_quat(clip.joint_q)
     if rotation == "slerp":
+        q = continuous_quat(clip.joint_q)
         u = t_new * clip.fps
         i0 = np.clip(np.floor(u + 1e-9).astype(int), 0, clip.num_frames - 2)
         frac = np.clip(u - i0, 0.0, 1.0)
@@ -51,11 +51,18 @@ def resample_clip(clip: MotionClip, rate_hz: float, *, rotation: str = "slerp") 
         # every joint and the translation at once (C2 in time), then back onto the unit sphere.
         # Normalising a C2 curve that stays away from zero keeps it C2; the spline passes through
         # the original frames exactly.
-        T, nj = q.shape[:2]
-        y = np.concatenate([q.reshape(T, nj * 4), clip.trans], axis=1)
-        out = spline_rows(y, t_new * clip.fps)
-        q_new = normalize(out[:, :nj * 4].reshape(n_new, nj, 4))
+        # (The rows are written straight into the spline's padded input, and normalising and
+        # sign continuity are one pass: the same numbers as the step-by-step version.)
+        T, nj = clip.joint_q.shape[:2]
+        yp = np.empty((T + 2 * SPLINE_PAD, nj * 4 + 3))
+        y = yp[SPLINE_PAD:SPLINE_PAD + T]
+        continuous_quat_into(clip.joint_q, y)
+        y[:, nj * 4:] = clip.trans
+        out = _spline_padded(yp, t_new * clip.fps)
+        q_new = normalize_continuous(out, nj)
         trans_new = out[:, nj * 4:]
+        return MotionClip(clip.name, q_new, trans_new, float(rate_hz), clip.betas, clip.gender,
+                          clip.source, meta)
     return MotionClip(clip.name, continuous_quat(q_new), trans_new, float(rate_hz), clip.betas,
                       clip.gender, clip.source, meta)
 
@@ -76,14 +83,25 @@ def spline_rows(y: np.ndarray, u: np.ndarray) -> np.ndarray:
     evaluation (same numbers to rounding).
     """
     y = np.asarray(y, dtype=float)
-    u = np.asarray(u, dtype=float)
     if y.ndim != 2 or y.shape[0] < 2:
         raise ValueError(f"y must be (N >= 2, C), got {y.shape}")
-    N = y.shape[0]
+    yp = np.empty((y.shape[0] + 2 * SPLINE_PAD, y.shape[1]))
+    yp[SPLINE_PAD:-SPLINE_PAD] = y
+    return _spline_padded(yp, u)
+
+
+def _spline_padded(yp: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """:func:`spline_rows` of the rows ``yp[SPLINE_PAD:-SPLINE_PAD]`` (N, C); ``yp``
+    (N + 2 SPLINE_PAD, C) is the caller's buffer, whose pad rows are written here."""
+    u = np.asarray(u, dtype=float)
+    N = yp.shape[0] - 2 * SPLINE_PAD
+    if N < 2:
+        raise ValueError(f"y must be (N >= 2, C), got {(N, yp.shape[1])}")
     if u.size and (u.min() < -1e-9 or u.max() > N - 1 + 1e-9):
         raise ValueError(f"positions must lie in [0, {N - 1}], got [{u.min()}, {u.max()}]")
-    yp = np.concatenate([_extrapolate(y[:4][::-1], SPLINE_PAD)[::-1], y,
-                         _extrapolate(y[-4:], SPLINE_PAD)])
+    y = yp[SPLINE_PAD:SPLINE_PAD + N]
+    yp[:SPLINE_PAD] = _extrapolate(y[:4][::-1], SPLINE_PAD)[::-1]
+    yp[SPLINE_PAD + N:] = _extrapolate(y[-4:], SPLINE_PAD)
     up = np.clip(u, 0.0, N - 1) + SPLINE_PAD
     out = np.empty((u.shape[0], y.shape[1]))
     from .._kernels import kernels
