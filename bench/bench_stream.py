@@ -14,8 +14,11 @@ corrector, all in the same process, pinned to one CPU:
 * the same with ``stream_weights="float16"`` (the LSTM's gate matrices stored as float16: half
   the memory per frame), and how far its angles are from the float32 path's on this recording.
 
-The figures move with the machine's load (the LSTM's ~4 MB of float32 weights are read from
-L3 every frame, shared with the other core): the load average is printed before and after.
+Frames/s are given per second of this thread's CPU time (``time.thread_time``: what a core of
+its own would give; on this shared machine another process often runs on the same core, and the
+wall-clock figure, printed beside, then halves) and still move with the machine's load (the
+LSTM's ~4 MB of float32 weights are read from L3 every frame, shared with the other core): the
+load average is printed before and after.
 
   OMP_NUM_THREADS=1 python bench/bench_stream.py                  # 3000 frames, CPU 1
   OMP_NUM_THREADS=1 python bench/bench_stream.py --frames 6000 --cpu 0 --repeat 3
@@ -47,16 +50,26 @@ def _make(rec, weights: str = "float32"):
                            calib_p_B=rec.extras["calib_p_B"])
 
 
-def _fps(rec, frames: int, general: bool = False, weights: str = "float32") -> float:
+def _fps2(rec, frames: int, general: bool = False, weights: str = "float32"
+          ) -> tuple[float, float]:
+    """(frames per CPU second, frames per wall second) of one streaming run."""
     s = _make(rec, weights)
     step = s.step_general if general else s.step
     warm = 50
     for k in range(warm):
         step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
-    t0 = time.perf_counter()
+    c0, t0 = time.thread_time(), time.perf_counter()
     for k in range(warm, warm + frames):
         step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
-    return frames / (time.perf_counter() - t0)
+    return frames / (time.thread_time() - c0), frames / (time.perf_counter() - t0)
+
+
+def _fps(rec, frames: int, general: bool = False, weights: str = "float32") -> float:
+    return _fps2(rec, frames, general, weights)[0]
+
+
+def _best(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return max(r[0] for r in runs), max(r[1] for r in runs)
 
 
 def _timed(fn, acc: dict, key: str):
@@ -70,7 +83,8 @@ def _timed(fn, acc: dict, key: str):
 
 
 def split(rec, frames: int, weights: str = "float32") -> dict[str, float]:
-    """Microseconds per fast frame by stage (each stage timed around its call)."""
+    """CPU microseconds per fast frame by stage: each stage's wall time around its call,
+    scaled by the run's CPU / wall time (time slices lost to other processes spread evenly)."""
     s = _make(rec, weights)
     for k in range(50):
         s.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
@@ -90,13 +104,14 @@ def split(rec, frames: int, weights: str = "float32") -> dict[str, float]:
     cor._lstm.step_into = _timed(cor._lstm.step_into, acc, "LSTM")
     upd = cor._update_weight
     cor._update_weight = _timed(upd, acc, "weight + correction")
-    t0 = time.perf_counter()
+    c0, t0 = time.thread_time(), time.perf_counter()
     for k in range(50, 50 + frames):
         s.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
-    total = time.perf_counter() - t0
-    out = {k: 1e6 * v / frames for k, v in acc.items()}
-    out["Python glue (the rest)"] = 1e6 * total / frames - sum(out.values())
-    out["total"] = 1e6 * total / frames
+    wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+    scale = 1e6 * cpu / wall / frames
+    out = {k: v * scale for k, v in acc.items()}
+    out["Python glue (the rest)"] = wall * scale - sum(out.values())
+    out["total"] = wall * scale
     return out
 
 
@@ -107,10 +122,10 @@ def lstm_alone(rec, n: int = 2000, weights: str = "float32") -> float:
     out = np.empty(lstm.num_outputs, np.float32)
     for _ in range(50):
         lstm.step_into(x, out)
-    t0 = time.perf_counter()
+    c0 = time.thread_time()
     for _ in range(n):
         lstm.step_into(x, out)
-    return 1e6 * (time.perf_counter() - t0) / n
+    return 1e6 * (time.thread_time() - c0) / n
 
 
 def float16_gap(rec, frames: int) -> float:
@@ -130,9 +145,9 @@ def batch_fps(rec, repeat: int = 2) -> float:
     run_method(rec.raw(), "magshield")  # warm (compiles, loads the weights)
     best = 0.0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0 = time.thread_time()
         run_method(rec.raw(), "magshield")
-        best = max(best, rec.num_frames / (time.perf_counter() - t0))
+        best = max(best, rec.num_frames / (time.thread_time() - c0))
     return best
 
 
@@ -154,22 +169,26 @@ def main() -> None:
                    sensor="consumer", seed=100)
     _fps(rec, 100)  # compile / load everything once
     print(f"load average before: {_load()}  (2 cores; pinned to CPU {args.cpu})")
-    fast = max(_fps(rec, args.frames) for _ in range(args.repeat))
-    general = max(_fps(rec, args.frames, general=True) for _ in range(args.repeat))
+    fast, fast_wall = _best([_fps2(rec, args.frames) for _ in range(args.repeat)])
+    general, general_wall = _best([_fps2(rec, args.frames, general=True)
+                                   for _ in range(args.repeat)])
     batch = batch_fps(rec, args.repeat)
-    print(f"\nwhole method, {args.frames} frames, one core (frames/s, best of {args.repeat}):")
-    print(f"  streaming, MagShieldStream.step (compiled path) {fast:8.0f}")
-    print(f"  streaming, step_general (Python layers)         {general:8.0f}"
+    print(f"\nwhole method, {args.frames} frames, one core (frames per CPU second, best of "
+          f"{args.repeat}; wall clock in brackets):")
+    print(f"  streaming, MagShieldStream.step (compiled path) {fast:8.0f}  ({fast_wall:.0f})")
+    print(f"  streaming, step_general (Python layers)         {general:8.0f}  ({general_wall:.0f})"
           f"   fast / general = {fast / general:.2f}x")
     print(f"  batch, run_method(rec, 'magshield')             {batch:8.0f}"
           f"   streaming / batch = {fast / batch:.2f}x")
     sp = split(rec, args.frames)
-    print("\nwhere a streaming frame's time goes (us per frame, stages timed around their calls):")
+    print("\nwhere a streaming frame's time goes (CPU us per frame, stages timed around their "
+          "calls):")
     for k, v in sp.items():
         print(f"  {k:28s} {v:7.1f}")
     print(f"\nLSTM step alone, tight loop (weights warm): {lstm_alone(rec):.1f} us")
-    f16 = max(_fps(rec, args.frames, weights="float16") for _ in range(args.repeat))
-    print(f"\nstream_weights='float16': streaming {f16:.0f} frames/s "
+    f16, f16_wall = _best([_fps2(rec, args.frames, weights="float16")
+                           for _ in range(args.repeat)])
+    print(f"\nstream_weights='float16': streaming {f16:.0f} frames/s ({f16_wall:.0f} wall) "
           f"({f16 / fast:.2f}x float32); LSTM alone {lstm_alone(rec, weights='float16'):.1f} us;"
           f" angles within {float16_gap(rec, args.frames):.1e} rad of float32's")
     sp16 = split(rec, args.frames, "float16")

@@ -178,3 +178,15 @@ def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k):
 
     with pytest.raises(ESKFInputError, match="increase strictly"):
         fast.step(acc[0], gyr[0], mag[0], rec.t[0])  # a bad timestamp still raises
+
+
+def test_the_kernels_float32_exp_is_within_a_few_ulp():
+    from magshield.method.lstm_kernel import _get
+
+    x = np.concatenate([np.linspace(-87, 88, 20001), np.linspace(-1e-3, 1e-3, 101),
+                        [0.0, -100.0, 100.0]]).astype(np.float32)
+    out = np.empty_like(x)
+    _get().exp32(x, out)
+    want = np.exp(np.clip(x.astype(float), -87, 88))
+    assert np.isfinite(out).all()
+    np.testing.assert_allclose(out, want, rtol=3e-7)

@@ -48,6 +48,42 @@ def _as_f32(x):
     return np.float32(x)
 
 
+_F32 = np.float32
+_EXP_HI, _EXP_LO = _F32(88.0), _F32(-87.0)
+_LOG2E, _LN2_HI, _LN2_LO = _F32(1.44269504088896341), _F32(0.693359375), _F32(-2.12194440e-4)
+_P0, _P1, _P2 = _F32(1.9875691500e-4), _F32(1.3981999507e-3), _F32(8.3334519073e-3)
+_P3, _P4, _P5 = _F32(4.1665795894e-2), _F32(1.6666665459e-1), _F32(5.0000001201e-1)
+_ONE, _HALF, _TWO = _F32(1.0), _F32(0.5), _F32(2.0)
+
+
+def _bits_to_f32(n):
+    """float32 with the bit pattern of n's low 32 bits (compiled: a bitcast)."""
+    return np.array([n], np.int32).view(np.float32)[0]
+
+
+def _exp32(x):
+    """exp of a float32, float32 arithmetic only (Cephes' expf: range reduction by ln 2, a
+    degree-5 polynomial, 2^n from the exponent bits), so the loops that call it vectorise.
+    Within ~2 float32 ulp of exp over the clamped range [-87, 88] (tested)."""
+    x = _EXP_HI if x > _EXP_HI else x
+    x = _EXP_LO if x < _EXP_LO else x
+    fx = np.floor(x * _LOG2E + _HALF)
+    r = x - fx * _LN2_HI
+    r = r - fx * _LN2_LO
+    y = ((((_P0 * r + _P1) * r + _P2) * r + _P3) * r + _P4) * r + _P5
+    y = y * (r * r) + r + _ONE
+    return y * _bits_to_f32((np.int32(fx) + np.int32(127)) << np.int32(23))
+
+
+def _sigmoid32(x):
+    return _ONE / (_ONE + _exp32(-x))
+
+
+def _tanh32(x):
+    """tanh as 1 - 2 / (exp(2x) + 1): exact limits +-1, absolute error ~1e-7 near 0."""
+    return _ONE - _TWO / (_exp32(_TWO * x) + _ONE)
+
+
 def _lstm_step_source(x, W_in, b_in, W, B, W_out, b_out, h, c, zh, gates, out):
     """One frame, in place. x (F,) float32 input; W_in (F, H), b_in (H,): input layer (ReLU);
     W (L, 2H, 4H) float32, or uint16 holding float16 bits, B (L, 4H): per layer
@@ -69,7 +105,6 @@ def _lstm_step_source(x, W_in, b_in, W, B, W_out, b_out, h, c, zh, gates, out):
     for j in range(H):
         v = zh[j] + b_in[j]
         zh[j] = np.float32(0.0) if v < 0.0 else v  # NaN stays NaN, as np.maximum
-    one = np.float32(1.0)
     for layer in range(L):
         for j in range(H):
             zh[H + j] = h[layer, j]
@@ -81,14 +116,14 @@ def _lstm_step_source(x, W_in, b_in, W, B, W_out, b_out, h, c, zh, gates, out):
                 gates[j] += zi * _as_f32(W[layer, i, j])
         for j in range(G):
             gates[j] += B[layer, j]
-        for j in range(H):
-            ig = one / (one + np.exp(-gates[j]))
-            fg = one / (one + np.exp(-gates[H + j]))
-            gg = np.tanh(gates[2 * H + j])
-            og = one / (one + np.exp(-gates[3 * H + j]))
+        for j in range(H):  # vectorised: _exp32 is plain float32 arithmetic
+            ig = _sigmoid32(gates[j])
+            fg = _sigmoid32(gates[H + j])
+            gg = _tanh32(gates[2 * H + j])
+            og = _sigmoid32(gates[3 * H + j])
             cc = fg * c[layer, j] + ig * gg
             c[layer, j] = cc
-            hh = og * np.tanh(cc)
+            hh = og * _tanh32(cc)
             h[layer, j] = hh
             zh[j] = hh
     for j in range(O):
@@ -121,15 +156,30 @@ def _get() -> SimpleNamespace | None:
             import numba
         except ImportError:
             return None
-        global _as_f32
-        _as_f32 = _as_f32_intrinsic()
-        _BUILT = SimpleNamespace(step=numba.njit(cache=True, nogil=True)(_lstm_step_source))
+        global _as_f32, _bits_to_f32, _exp32, _sigmoid32, _tanh32
+        _as_f32, _bits_to_f32 = _intrinsics()
+        # error_model="numpy": float division without Python's zero check, so the gate loop
+        # vectorises (it never divides by zero: 1 + exp(.) >= 1).
+        inline = numba.njit(cache=True, inline="always", error_model="numpy")
+        _exp32 = inline(_exp32)
+        _sigmoid32 = inline(_sigmoid32)
+        _tanh32 = inline(_tanh32)
+        _BUILT = SimpleNamespace(
+            step=numba.njit(cache=True, nogil=True, error_model="numpy")(_lstm_step_source),
+            exp32=numba.njit(cache=True, error_model="numpy")(_exp32_source))
     return _BUILT
 
 
-def _as_f32_intrinsic():
-    """numba intrinsic: float32 -> itself; uint16 (float16 bits) -> float32 (``fpext``, which
-    vectorises to ``vcvtph2ps`` where the CPU has F16C)."""
+def _exp32_source(x, out):
+    """out[i] = exp(x[i]) by the kernel's own float32 exp (for tests)."""
+    for i in range(x.shape[0]):
+        out[i] = _exp32(x[i])
+
+
+def _intrinsics():
+    """numba intrinsics: ``as_f32``: float32 -> itself, uint16 (float16 bits) -> float32
+    (``fpext``, which vectorises to ``vcvtph2ps`` where the CPU has F16C); ``bits_to_f32``:
+    int32 -> float32 of the same bits."""
     from llvmlite import ir
     from numba import types
     from numba.extending import intrinsic
@@ -146,7 +196,23 @@ def _as_f32_intrinsic():
             return None
         return types.float32(x), codegen
 
-    return as_f32
+    @intrinsic
+    def bits_to_f32(typingctx, n):
+        if not isinstance(n, types.Integer):
+            return None
+
+        def codegen(context, builder, signature, args):
+            v = args[0]
+            if n.bitwidth > 32:
+                v = builder.trunc(v, ir.IntType(32))
+            elif n.bitwidth < 32:
+                v = builder.sext(v, ir.IntType(32)) if n.signed else \
+                    builder.zext(v, ir.IntType(32))
+            return builder.bitcast(v, ir.FloatType())
+
+        return types.float32(n), codegen
+
+    return as_f32, bits_to_f32
 
 
 def available() -> bool:

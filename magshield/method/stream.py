@@ -114,6 +114,8 @@ class MagShieldStream:
 
 
 _LEAVES = list(LEAF_INDICES)
+_F8 = np.dtype(np.float64)
+_SHAPE = (NUM_IMUS, 3)
 
 
 def _as_frame(x: np.ndarray) -> np.ndarray:
@@ -172,8 +174,14 @@ class _FastFrame:
         st = self.filter.state
         if prev is None or not st.all_initialised:
             return None
-        a, g, m = _as_frame(acc_S), _as_frame(gyr_S), _as_frame(mag_S)
-        if a.shape != (NUM_IMUS, 3) or g.shape != (NUM_IMUS, 3) or m.shape != (NUM_IMUS, 3):
+        a, g, m = acc_S, gyr_S, mag_S
+        if not (type(a) is np.ndarray and a.dtype == _F8 and a.flags.c_contiguous):
+            a = _as_frame(a)
+        if not (type(g) is np.ndarray and g.dtype == _F8 and g.flags.c_contiguous):
+            g = _as_frame(g)
+        if not (type(m) is np.ndarray and m.dtype == _F8 and m.flags.c_contiguous):
+            m = _as_frame(m)
+        if a.shape != _SHAPE or g.shape != _SHAPE or m.shape != _SHAPE:
             return None
         t = float(t)
         R_prev = prev.R_GB

@@ -266,15 +266,18 @@ class ESKF:
         new R_GS (N, 3, 3), or None, having changed nothing, where :meth:`step` must run
         instead: no compiled kernel, an IMU not initialised yet, no previous frame, or a
         timestamp that is not finite and after the previous one (:meth:`step` raises there).
-        The parameters are packed on the first call (a new ``params`` object is noticed).
+        The parameters are packed and the kernel looked up on the first call (a new
+        ``params`` object is noticed).
         """
-        k = kernels.get()
         st = self.state
-        if k is None or not st.all_initialised or st.t_last is None:
-            return None
-        if not (t > st.t_last and math.isfinite(t)):
+        if not st.all_initialised or st.t_last is None or not (t > st.t_last
+                                                              and math.isfinite(t)):
             return None
         if getattr(self, "_packed_for", None) is not self.params:
+            k = kernels.get()
+            if k is None:
+                return None
+            self._kstep = k.step
             self._packed = pack(self.params)
             self._packed_for = self.params
             self._use = np.ones((self.n, 3), bool)
@@ -284,8 +287,8 @@ class ESKF:
         st.t_last = t
         R_out = np.empty((self.n, 3, 3))
         used = np.empty(self.n, bool)
-        k.step(st.R_GS, R_out, st.b_acc, st.b_gyr, st.P, st.mem, acc_S, gyr_S, mag_S, True, dts,
-               mag_allowed, self._use, used, self._packed)
+        self._kstep(st.R_GS, R_out, st.b_acc, st.b_gyr, st.P, st.mem, acc_S, gyr_S, mag_S, True,
+                    dts, mag_allowed, self._use, used, self._packed)
         st.frames += 1
         if st.frames % 64 == 0:  # as _eskf_core
             P = st.P
