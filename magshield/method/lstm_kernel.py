@@ -11,8 +11,9 @@ float32, more than this machine's 2 MB L2 per core, so every frame streams them 
 step is memory-bound at ~4 MB per frame (bench/bench_stream.py). ``weights="float16"`` stores
 the two gate matrices as IEEE half precision (converted to float32 in registers, arithmetic
 float32): half the bytes per frame, and outputs that differ from float32 weights by the
-rounding of the weights (~5e-4 rad on the corrector's angles); :class:`~.lstm_numpy.NumpyLSTM`
-with the same rounded weights (:func:`round_weights`) is its reference.
+rounding of the weights (3.5e-5 rad on the corrector's angles in bench/bench_stream.py);
+:class:`~.lstm_numpy.NumpyLSTM` with the same rounded weights (:func:`round_weights`) is its
+reference.
 
 :func:`make_lstm` gives a :class:`FastLSTM` when numba is installed and ``MAGSHIELD_NUMPY`` is
 not set to 1, else the numpy reference; both have ``reset()`` and ``step(x)``.

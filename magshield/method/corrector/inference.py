@@ -113,7 +113,8 @@ class CorrectorParams:
     stream_weights: storage of the streaming LSTM's gate matrices: "float32" (the default:
         streaming equals batch to float32 round-off) or "float16" (half the memory read per
         frame, faster where that is the bottleneck; the angles move by the weights' rounding,
-        ~5e-4 rad on the shipped corrector: ``bench/bench_stream.py``). Arithmetic is float32.
+        3.5e-5 rad on the shipped corrector over ``bench/bench_stream.py``'s recording).
+        Arithmetic is float32.
     """
 
     schedule: str = "paper"
