@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from magshield.constants import LEAF_INDICES
 from magshield.method.corrector.inference import (
     CorrectorParams,
     StreamingCorrector,
@@ -60,18 +61,19 @@ def test_training_a_few_steps_lowers_the_loss(tmp_path):
     assert corr.config.hidden == 32
 
 
-def _random_net(seed: int = 0) -> YawCorrectorNet:
+def _random_net(seed: int = 0, feature_set: int = 2) -> YawCorrectorNet:
     torch.manual_seed(seed)
-    net = YawCorrectorNet(CorrectorConfig())
+    net = YawCorrectorNet(CorrectorConfig(feature_set=feature_set))
+    F = net.config.num_features
     rng = np.random.default_rng(seed)
-    net.set_normalisation(rng.normal(size=63) * 0.1, rng.uniform(0.5, 2.0, size=63))
+    net.set_normalisation(rng.normal(size=F) * 0.1, rng.uniform(0.5, 2.0, size=F))
     return net.eval()
 
 
 def test_streaming_equals_batch_and_bf16_is_close():
     corr = YawCorrector(_random_net())
     rng = np.random.default_rng(1)
-    x = np.cumsum(rng.normal(size=(150, 63)) * 0.1, axis=0).astype(np.float32)
+    x = np.cumsum(rng.normal(size=(150, 68)) * 0.1, axis=0).astype(np.float32)
     batch = corr.predict(x)
     stream = corr.stream()
     streamed = np.stack([stream.step(f) for f in x])
@@ -176,7 +178,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     p = save_checkpoint(tmp_path / "ok.pt", net, metrics={"x": 1.0})
     net2, payload = load_checkpoint(p)
     assert payload["schema"] == CHECKPOINT_SCHEMA and payload["metrics"]["x"] == 1.0
-    x = torch.randn(1, 20, 63)
+    x = torch.randn(1, 20, 68)
     torch.testing.assert_close(net2(x)[0], net(x)[0])
     with pytest.raises(CheckpointError, match="make_weights"):
         load_checkpoint(tmp_path / "missing.pt")
@@ -193,3 +195,72 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_an_untrusted_heading_is_ignored_by_the_network_and_the_weight():
+    """A dead magnetometer (rarm): whatever its readings, the other leaves' predictions do not
+    move, its own leaf gets no correction, and it alone never raises the weight."""
+    from magshield.constants import IMU_NAMES, ROOT_INDEX
+    from magshield.rotations import rot_z
+
+    corr = YawCorrector(_random_net(5))
+    rng = np.random.default_rng(11)
+    T, dead = 60, IMU_NAMES.index("rarm")
+    rd = _readings(rng, T)
+    rd.mag_used[:] = True
+    rd.mag_used[:, dead] = False  # the filter never used it ...
+    missing = np.zeros((T, 6), bool)
+    missing[:, dead] = True  # ... because it reads zeros from the start
+    rd.extras.update(mag_missing=missing, detector_flag=rd.mag_used.copy())
+    out = correct_readings(rd, corr)
+    np.testing.assert_array_equal(out.extras["heading_untrusted"], missing)
+    np.testing.assert_array_equal(out.extras["weight"], 0.0)  # nothing else is flagged
+    np.testing.assert_allclose(out.R_GS, rd.R_GS)
+    # Another arbitrary yaw (and motion) on the dead IMU changes no prediction.
+    other = Readings(t=rd.t, R_GS=rd.R_GS.copy(), acc_G=rd.acc_G.copy(), gyr_G=rd.gyr_G.copy(),
+                     mag_used=rd.mag_used, method="detector", extras=dict(rd.extras))
+    other.R_GS[:, dead] = rot_z(rng.uniform(-np.pi, np.pi, T)) @ exp_so3(
+        rng.normal(size=(T, 3)))
+    other.acc_G[:, dead] = rng.normal(size=(T, 3)) * 5
+    flags = rd.mag_used.copy()
+    flags[20:40, 3] = False  # a disturbance on lleg: now the weight rises
+    for r in (rd, other):
+        r.extras["detector_flag"] = flags
+    a, b = correct_readings(rd, corr), correct_readings(other, corr)
+    assert a.extras["weight"].max() > 0.5
+    np.testing.assert_allclose(a.extras["delta"], b.extras["delta"], atol=1e-6)
+    leaf = LEAF_INDICES.index(dead)
+    np.testing.assert_array_equal(a.extras["delta"][:, leaf], 0.0)
+    assert np.abs(np.delete(a.extras["delta"], leaf, axis=1)).max() > 1e-3
+    np.testing.assert_allclose(a.R_GS[:, dead], rd.R_GS[:, dead])
+    # The streaming corrector agrees.
+    sc = StreamingCorrector(corr)
+    for k in range(T):
+        _, _, _, delta, wt, _ = sc.step(other.R_GS[k], other.acc_G[k], other.gyr_G[k],
+                                        not (flags[k] | missing[k]).all(), other.t[k],
+                                        untrusted=missing[k])
+        assert wt == pytest.approx(b.extras["weight"][k])
+        np.testing.assert_allclose(delta, b.extras["delta"][k], atol=2e-4)
+    # An untrusted root: no leaf is corrected (every label is relative to the root).
+    root_dead = np.zeros((T, 6), bool)
+    root_dead[:, ROOT_INDEX] = True
+    rd.extras["mag_missing"] = root_dead
+    np.testing.assert_array_equal(correct_readings(rd, corr).extras["delta"], 0.0)
+
+
+def test_checkpoints_of_feature_set_1_still_load_and_get_their_own_features(tmp_path):
+    net = _random_net(6, feature_set=1)
+    p = save_checkpoint(tmp_path / "fs1.pt", net)
+    raw = torch.load(p, weights_only=True)
+    del raw["config"]["feature_set"]  # as written before feature sets existed
+    raw["config"]["num_features"] = 63
+    torch.save(raw, tmp_path / "old.pt")
+    corr = YawCorrector.load(tmp_path / "old.pt")
+    assert corr.config.feature_set == 1 and corr.config.num_features == 63
+    out = correct_readings(_readings(np.random.default_rng(2), 30), corr)
+    assert out.extras["delta"].shape == (30, 5)
+    with pytest.raises(ValueError, match="expected"):
+        corr.predict(np.zeros((10, 68)))
+    from magshield.method.corrector.model import SHIPPED_CORRECTORS
+
+    assert YawCorrector.load(SHIPPED_CORRECTORS["v3_eskf_huber"]).config.feature_set == 1

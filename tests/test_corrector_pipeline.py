@@ -97,3 +97,44 @@ def test_ablation_variants_of_the_full_method(rec, weights):
     assert SHIPPED_CORRECTORS["v3_eskf_huber"].exists()
     eh = run_method(rec, "eskf-huber-magshield")
     assert eh.params["base"] == "eskf" and eh.params["corrector"]["weights"] == "v3_eskf_huber"
+
+
+
+@pytest.mark.parametrize("dead_name", ["larm", "head"])
+def test_a_dead_magnetometer_does_not_hurt_the_neighbours_under_the_shipped_corrector(dead_name):
+    """One magnetometer reads zeros in a held-out disturbing room (900000, seed 100; the weight
+    is up for a large part of the session): the other IMUs stay within a small margin of the
+    detector alone (before the fix the corrector, its weight pinned at 1 by the dead IMU and fed
+    that IMU's arbitrary yaw, added 2.4-2.8 deg heading RMSE and 3.5-6.2 deg leaf-minus-root yaw
+    to the neighbours here), and the dead IMU itself is left as the detector has it."""
+    import warnings
+
+    from magshield.constants import IMU_NAMES
+    from magshield.eval.metrics import evaluate
+    from magshield.sim.random_room import random_room
+
+    scene = random_room(900000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        clip = make_clip("session", duration_s=40.0, seed=100, scene=scene)
+        rec = simulate(clip, scene=scene, sensor="consumer", seed=100, grow_room=True)
+    dead = IMU_NAMES.index(dead_name)
+    rec.mag_S = np.array(rec.mag_S, copy=True)
+    rec.mag_S[:, dead] = 0.0
+    det, full = run_method(rec, "detector"), run_method(rec, "magshield")
+    assert full.extras["heading_untrusted"][:, dead].all()
+    assert np.mean(full.extras["weight"] > 0.5) > 0.3  # the corrector does act here
+
+    def scores(rd) -> tuple[np.ndarray, np.ndarray]:
+        ev = evaluate(rec, rd, {"warmup_s": 2.0})["per_imu"]
+        return (np.array([ev[n]["heading_rmse_deg"] for n in IMU_NAMES]),
+                np.array([ev[IMU_NAMES[i]]["leaf_root_yaw_mae_deg"] for i in LEAF_INDICES]))
+
+    (h_det, lr_det), (h_full, lr_full) = scores(det), scores(full)
+    print("detector", h_det.round(2), lr_det.round(2), "magshield", h_full.round(2),
+          lr_full.round(2))
+    others = [i for i in range(6) if i != dead]
+    leaves = [j for j, i in enumerate(LEAF_INDICES) if i != dead]
+    assert np.all(lr_full[leaves] <= lr_det[leaves] + 0.4), (lr_det, lr_full)
+    assert h_full[others].mean() <= h_det[others].mean() + 0.5, (h_det, h_full)
+    np.testing.assert_allclose(full.R_GS[:, dead], det.R_GS[:, dead])

@@ -95,7 +95,8 @@ def _subclasses(cls):
         yield from _subclasses(c)
 
 
-def test_magshield_stream_equals_the_batch_path(rec, tmp_path):
+@pytest.mark.parametrize("dead_imu", [None, 1])
+def test_magshield_stream_equals_the_batch_path(rec, tmp_path, dead_imu):
     torch = pytest.importorskip("torch")
     from magshield.method.corrector.inference import CorrectorParams
     from magshield.method.corrector.model import CorrectorConfig, YawCorrectorNet, save_checkpoint
@@ -103,6 +104,10 @@ def test_magshield_stream_equals_the_batch_path(rec, tmp_path):
     from magshield.method.pipeline import calibration_of, run_method
     from magshield.method.stream import MagShieldStream
 
+    if dead_imu is not None:  # a dead magnetometer: the heading of that IMU is untrusted
+        rec = rec.take(np.arange(rec.num_frames))
+        rec.mag_S = np.array(rec.mag_S, copy=True)
+        rec.mag_S[:, dead_imu] = 0.0
     torch.manual_seed(0)
     weights = str(save_checkpoint(tmp_path / "c.pt", YawCorrectorNet(CorrectorConfig(hidden=32))))
     params = MagShieldParams(corrector=CorrectorParams(weights=weights))
@@ -116,7 +121,9 @@ def test_magshield_stream_equals_the_batch_path(rec, tmp_path):
         out = stream.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k])
         np.testing.assert_array_equal(out.mag_used, batch.mag_used[k])
         np.testing.assert_array_equal(out.detector_flag, batch.extras["detector_flag"][k])
-        assert out.disturbed == (not batch.extras["detector_flag"][k].all())
+        untrusted = batch.extras["heading_untrusted"][k]
+        assert untrusted.any() == (dead_imu is not None)
+        assert out.disturbed == (not (batch.extras["detector_flag"][k] | untrusted).all())
         assert out.weight == pytest.approx(batch.extras["weight"][k], abs=1e-12)
         np.testing.assert_allclose(out.delta, batch.extras["delta"][k], atol=2e-4)
         np.testing.assert_allclose(out.R_GS, batch.R_GS[k], atol=2e-4)

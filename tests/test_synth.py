@@ -32,7 +32,8 @@ def test_shards_manifest_and_contents(first_run):
     assert manifest["complete"] and len(manifest["shards"]) == 3
     assert manifest["frames_per_s_per_worker"] > 0
     s = read_shard(shard_path(out, 0))
-    assert s.features.shape[1] == 63 and s.labels.shape[1] == 5
+    assert s.features.shape[1] == 68 and s.labels.shape[1] == 5  # feature set 2
+    assert s.feature_set == 2 and not s.features[:, 63:].any()  # no dead magnetometer here
     assert s.features.shape[0] == s.offsets[-1] == s.mag_used.shape[0]
     # About 7 s at 100 Hz.
     assert 690 <= s.offsets[-1] <= 710
@@ -75,6 +76,30 @@ def test_same_seed_same_bytes_and_resume_without_duplicates(first_run, tmp_path)
         synthesize(SynthConfig.from_dict({**TINY, "seed": 8}), out_b)
     m = json.loads((out_b / "manifest.json").read_text())
     assert m["config_hash"] == cfg.shard_hash()
+
+
+def test_dead_magnetometers_are_masked_and_older_presets_keep_their_hash(tmp_path):
+    from magshield.constants import IMU_NAMES, LEAF_INDICES
+    from magshield.sim.synth import SYNTH_PRESETS
+
+    cfg = SynthConfig.from_dict({**TINY, "num_shards": 1, "duration_s": 4.0,
+                                 "dead_mag_fraction": 1.0, "dead_mag_max_leaves": 2})
+    synthesize(cfg, tmp_path / "dead", workers=1)
+    s = read_shard(shard_path(tmp_path / "dead", 0))
+    dead = s.meta[0]["dead_mag"]
+    assert 1 <= len(dead) <= 2
+    for j, imu in enumerate(LEAF_INDICES):
+        bit = s.features[:, 63 + j]
+        is_dead = IMU_NAMES[imu] in dead
+        np.testing.assert_array_equal(bit, 1.0 if is_dead else 0.0)
+        own = np.r_[3 + 3 * j : 6 + 3 * j, 18 + 9 * j : 27 + 9 * j]
+        assert (np.abs(s.features[:, own]).max() == 0) == is_dead
+    # The v3 recipe (feature set 1, no dead magnetometers) keeps the hash of its shards made
+    # before these keys existed, and its 63 features.
+    v3 = SynthConfig.from_dict(SYNTH_PRESETS["v3_eskf_huber"])
+    assert v3.shard_hash() == "80653dea9de9318e" and v3.feature_set == 1
+    with pytest.raises(SynthError, match="dead_mag_fraction"):
+        SynthConfig.from_dict({**TINY, "dead_mag_fraction": 2.0})
 
 
 def test_naive_variant_labels_follow_the_walk(tmp_path):

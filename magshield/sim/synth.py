@@ -5,15 +5,22 @@ random window of a file from an AMASS ``.npz`` / BVH folder) x a room (a random 
 :func:`magshield.sim.random_room.random_room`, or the clean Earth field for a fraction of them) x a
 sensor preset x an optional mounting perturbation, through :func:`magshield.sim.simulate.simulate`
 and the method's filter (``run_method(rec.raw(), "detector")`` by default: the filter sees no
-truth). Per frame it stores the corrector's 63 input features, the labels ``Delta`` (5 leaf-minus-
-root yaw errors of the filter against the truth) and the filter's ``mag_used`` flags.
+truth). Per frame it stores the corrector's input features (``feature_set``: 63 of set 1 or 68 of
+set 2, :mod:`magshield.method.corrector.features`), the labels ``Delta`` (5 leaf-minus-root yaw
+errors of the filter against the truth) and the filter's ``mag_used`` flags.
+
+Dead magnetometers (``dead_mag_fraction``): in that fraction of the sequences one or two random
+leaves' magnetometers read zeros from the start (up to ``dead_mag_max_leaves``), so their
+headings are never anchored (gyroscope only, from whatever yaw the filter starts at): with
+feature set 2 the network learns to ignore such leaves (their features are masked and their
+labels do not count in the loss).
 
 The paper's "naive" ablation (``variant="naive"``): the clean scene only, then a random walk on the
 yaw of each IMU's readings (about the vertical of G) stands in for the magnetic errors.
 
 Output folder::
 
-    shard_00000.npz ...   one per shard (schema magshield.synth_shard/1): features (N, 63) f32,
+    shard_00000.npz ...   one per shard (schema magshield.synth_shard/1): features (N, F) f32,
                           labels (N, 5) f32 rad, mag_used (N, 6), true_disturbed (N, 6),
                           seq_offsets (S+1,), seq_meta (JSON: clip, clip_key, scene, sensor, seeds)
     manifest.json         config, its hash, and one entry per finished shard
@@ -42,10 +49,16 @@ from typing import Any
 import numpy as np
 
 from ..config import from_mapping
-from ..constants import DEFAULT_RATE_HZ
+from ..constants import DEFAULT_RATE_HZ, LEAF_INDICES, NUM_LEAVES
 from ..errors import InputError
 from ..io import atomic_open, dumps_json, write_text
-from ..method.corrector.features import bone_orientations, corrector_features
+from ..method.corrector.features import (
+    CURRENT_FEATURE_SET,
+    FEATURE_SET_SIZES,
+    bone_orientations,
+    corrector_inputs,
+    heading_untrusted,
+)
 from ..method.corrector.labels import corrector_labels
 from ..method.corrector.train import SHARD_SCHEMA, ShardError, read_shard
 from ..readings import Readings
@@ -91,6 +104,12 @@ class SynthConfig:
     #: Overrides for random_room's RandomRoomParams.
     room: dict[str, Any] = field(default_factory=dict)
     seed: int = 0
+    #: The corrector feature set stored (1: the paper's 63; 2: with the "heading untrusted" bits).
+    feature_set: int = CURRENT_FEATURE_SET
+    #: Fraction of sequences in which 1..dead_mag_max_leaves random leaves have a dead
+    #: magnetometer (zeros from the start). 0 keeps the older presets' draws unchanged.
+    dead_mag_fraction: float = 0.0
+    dead_mag_max_leaves: int = 2
 
     def __post_init__(self) -> None:
         self.sensors = tuple(self.sensors)
@@ -103,6 +122,14 @@ class SynthConfig:
             raise SynthError("duration_s and rate_hz must be positive")
         if not self.sensors:
             raise SynthError("sensors must name at least one preset")
+        if self.feature_set not in FEATURE_SET_SIZES:
+            raise SynthError(f"feature_set must be one of {sorted(FEATURE_SET_SIZES)}, got "
+                             f"{self.feature_set!r}")
+        if not 0.0 <= self.dead_mag_fraction <= 1.0:
+            raise SynthError(f"dead_mag_fraction must be in [0, 1], got {self.dead_mag_fraction!r}")
+        if not 1 <= int(self.dead_mag_max_leaves) <= NUM_LEAVES:
+            raise SynthError(f"dead_mag_max_leaves must be in 1..{NUM_LEAVES}, got "
+                             f"{self.dead_mag_max_leaves!r}")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> SynthConfig:
@@ -112,6 +139,12 @@ class SynthConfig:
         """Hash of everything that changes a shard's content (not num_shards)."""
         d = asdict(self)
         d.pop("num_shards")
+        # Keys added later, at the values that reproduce the older shards: left out, so those
+        # configs keep their hash (and their finished shards).
+        for key, old in (("feature_set", 1), ("dead_mag_fraction", 0.0),
+                         ("dead_mag_max_leaves", 2)):
+            if d.get(key) == old:
+                d.pop(key)
         d["sensors"] = list(self.sensors)
         text = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -221,10 +254,14 @@ def synthesize_sequence(cfg: SynthConfig, rng: np.random.Generator) -> tuple[dic
     sensor = str(cfg.sensors[int(rng.integers(len(cfg.sensors)))])
     perturb = bool(rng.random() < cfg.perturb_placement)
     sim_seed = int(rng.integers(2**31))
+    dead: list[int] = []
+    if cfg.dead_mag_fraction > 0 and rng.random() < cfg.dead_mag_fraction:
+        n_dead = int(rng.integers(1, int(cfg.dead_mag_max_leaves) + 1))
+        dead = sorted(int(i) for i in rng.choice(list(LEAF_INDICES), n_dead, replace=False))
     rec, scene, clip, room_seed, room_tries = _simulate_in_a_room(
         cfg, rng, scene_and_clip, room_seed, clean, sensor, perturb, sim_seed)
     return _finish_sequence(cfg, rng, rec, scene, clip, clip_key, clip_meta, clean, room_seed,
-                            sensor, perturb, sim_seed, room_tries)
+                            sensor, perturb, sim_seed, room_tries, dead)
 
 
 def _simulate_in_a_room(cfg: SynthConfig, rng: np.random.Generator, scene_and_clip, room_seed,
@@ -249,12 +286,19 @@ def _simulate_in_a_room(cfg: SynthConfig, rng: np.random.Generator, scene_and_cl
 
 
 def _finish_sequence(cfg: SynthConfig, rng: np.random.Generator, rec, scene, clip, clip_key,
-                     clip_meta, clean, room_seed, sensor, perturb, sim_seed, room_tries
-                     ) -> tuple[dict, dict]:
-    """The method's readings on a simulated sequence -> (arrays, metadata) of the shard."""
+                     clip_meta, clean, room_seed, sensor, perturb, sim_seed, room_tries,
+                     dead: list[int] | None = None) -> tuple[dict, dict]:
+    """The method's readings on a simulated sequence -> (arrays, metadata) of the shard.
+
+    dead: IMU indices whose magnetometers read zeros throughout (a dead magnetometer)."""
+    from ..constants import IMU_NAMES
     from ..method.pipeline import run_method
 
-    readings = run_method(rec.raw(), cfg.method, params=cfg.method_params or None)
+    raw = rec.raw()
+    if dead:
+        raw.mag_S = np.array(raw.mag_S, copy=True)
+        raw.mag_S[:, dead] = 0.0
+    readings = run_method(raw, cfg.method, params=cfg.method_params or None)
     walk_seed = None
     if cfg.variant == "naive":
         walk_seed = int(rng.integers(2**31))
@@ -262,7 +306,10 @@ def _finish_sequence(cfg: SynthConfig, rng: np.random.Generator, rec, scene, cli
                          cfg.naive_walk_deg_per_sqrt_s)
         readings = apply_yaw_walk(readings, walk)
     R_SB = rec.extras.get("calib_R_SB")
-    feats = corrector_features(bone_orientations(readings.R_GS, R_SB), readings.acc_G)
+    missing = readings.extras.get("mag_missing")
+    untrusted = None if missing is None else heading_untrusted(missing)
+    feats = corrector_inputs(bone_orientations(readings.R_GS, R_SB), readings.acc_G, untrusted,
+                             cfg.feature_set)
     labels = corrector_labels(readings.R_GS, rec.truth["true_R_WS"], rec.earth_field_W)
     true_dist = rec.truth.get("true_disturbed", rec.extras.get("true_disturbed"))
     if true_dist is None:
@@ -278,6 +325,7 @@ def _finish_sequence(cfg: SynthConfig, rng: np.random.Generator, rec, scene, cli
         "sim_seed": sim_seed, "walk_seed": walk_seed, "room_redraws": room_tries,
         "frames": int(feats.shape[0]),
         "method": cfg.method,
+        **({"dead_mag": [IMU_NAMES[i] for i in dead]} if dead else {}),
     }
     return arrays, meta
 
@@ -524,13 +572,22 @@ SYNTH_PRESETS: dict[str, dict[str, Any]] = {
     # The data of the shipped corrector (issue 11): readings of the default base filter with the
     # pose-aware detector; 40 % sessions planned in their own random rooms, 60 % random single
     # clips; every sensor preset; 30 s sequences.
-    "shipped": {"num_shards": 64, "sequences_per_shard": 8, "duration_s": 30.0, "seed": 2027,
-                "session_fraction": 0.4, "sensors": ("consumer", "mocap", "ideal")},
+    # 25 % of the sequences with one or two dead leaf magnetometers (feature set 2). 192 shards
+    # (4.6 M frames): with 64 the v5 network overfitted (train loss 0.006, validation 0.032).
+    "shipped": {"num_shards": 192, "sequences_per_shard": 8, "duration_s": 30.0, "seed": 2027,
+                "session_fraction": 0.4, "sensors": ("consumer", "mocap", "ideal"),
+                "dead_mag_fraction": 0.25},
     # The data of the v3 corrector: the ESKF with the Huber-weighted gravity update (the former
     # default), built-in random clips of 10 s.
+    # built-in random clips of 10 s, feature set 1 (the paper's 63 features).
     "v3_eskf_huber": {"num_shards": 288, "sequences_per_shard": 8, "duration_s": 10.0,
-                      "seed": 2025, "method_params": {"eskf": {"preset": "huber"}}},
-    "naive": {"num_shards": 48, "sequences_per_shard": 8, "duration_s": 10.0, "seed": 2026,
-              "variant": "naive"},
+                      "seed": 2025, "method_params": {"eskf": {"preset": "huber"}},
+                      "feature_set": 1},
+    # The naive-synthesis ablation of the shipped corrector: the same motion mix, sensors and
+    # dead magnetometers, but the clean scene and a random walk on each IMU's yaw instead of
+    # magnet rooms.
+    "naive": {"num_shards": 192, "sequences_per_shard": 8, "duration_s": 30.0, "seed": 2026,
+              "variant": "naive", "session_fraction": 0.4,
+              "sensors": ("consumer", "mocap", "ideal"), "dead_mag_fraction": 0.25},
     "tiny": {"num_shards": 2, "sequences_per_shard": 1, "duration_s": 7.0, "seed": 0},
 }

@@ -8,13 +8,14 @@ the weights, config, feature normalisation, schema version and training metrics.
 fixed seeds into --data-dir (resumable), then training, then writes --out (default: the
 package's magshield/weights/yaw_corrector.pt, the corrector of the default base filter).
 bench/make_weights.sh calls exactly that. '--preset v3_eskf_huber' remakes the earlier corrector
-of the ESKF with Huber-weighted gravity (yaw_corrector_v3_eskf_huber.pt).
+of the ESKF with Huber-weighted gravity (yaw_corrector_v3_eskf_huber.pt), '--preset naive' the
+naive-synthesis ablation (yaw_corrector_naive.pt).
 
 examples:
   magshield train data/synth --out my_corrector.pt                 # defaults (3000 steps)
   magshield train data/synth --out c.pt --steps 500 --max-minutes 5
   magshield train --preset shipped --workers 2                     # reproduce the shipped weights
-  magshield train --preset naive --out naive.pt --workers 2        # the naive-synthesis ablation
+  magshield train --preset naive --workers 2                       # the naive-synthesis ablation
 """
 
 from __future__ import annotations
@@ -30,24 +31,27 @@ from magshield.interface import argtypes
 #: Recipes: which synth preset, where its data goes, and the training settings.
 TRAIN_PRESETS: dict[str, dict] = {
     # The shipped corrector of the default base filter (magshield/weights/yaw_corrector.pt).
-    "shipped": {"synth": "shipped", "data_dir": "out/synth_shipped",
-                "train": {"steps": 1200, "seq_len": 200, "batch_size": 64, "seed": 2027,
-                          "eval_every": 100, "max_minutes": 40.0}},
+    "shipped": {"synth": "shipped", "data_dir": "out/synth_v6",
+                "train": {"steps": 1500, "seq_len": 200, "batch_size": 64, "seed": 2027,
+                          "eval_every": 150, "max_minutes": 40.0}},
     # The earlier corrector, of the ESKF with Huber-weighted gravity
     # (magshield/weights/yaw_corrector_v3_eskf_huber.pt).
     "v3_eskf_huber": {"synth": "v3_eskf_huber", "data_dir": "out/synth_v3",
                       "train": {"steps": 600, "seq_len": 300, "seed": 2025, "eval_every": 50,
                                 "max_minutes": 28.0}},
-    "naive": {"synth": "naive", "data_dir": "out/synth_naive",
-              "train": {"steps": 200, "seq_len": 300, "seed": 2026, "eval_every": 50,
-                        "max_minutes": 10.0}},
+    # The naive-synthesis ablation (magshield/weights/yaw_corrector_naive.pt, method
+    # magshield-naive): the shipped recipe on the naive synth preset.
+    "naive": {"synth": "naive", "data_dir": "out/synth_naive_v6",
+              "train": {"steps": 1500, "seq_len": 200, "batch_size": 64, "seed": 2026,
+                        "eval_every": 150, "max_minutes": 40.0}},
 }
 
 
 
 #: Presets whose default --out is a shipped file (a name of SHIPPED_CORRECTORS).
 SHIPPED_CORRECTORS_BY_PRESET: dict[str, str] = {"shipped": "default",
-                                                "v3_eskf_huber": "v3_eskf_huber"}
+                                                "v3_eskf_huber": "v3_eskf_huber",
+                                                "naive": "naive"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,4 +1,16 @@
-"""Input features of the neural yaw corrector (paper section 4.2.1), 63 numbers per frame.
+"""Input features of the neural yaw corrector (paper section 4.2.1), per frame.
+
+Two feature sets (a checkpoint records which one it was trained on, ``config["feature_set"]``;
+files without the key are set 1):
+
+- **set 1** (63 numbers, the paper's; also the built-in poser's input): the table below;
+- **set 2** (68 numbers, the shipped corrector since 15 Dec 2026): set 1, then one
+  "heading untrusted" bit per leaf (``[63:68]``, 1.0 / 0.0, leaf order ``LEAF_INDICES``). A leaf
+  whose heading the base filter never anchored to its magnetometer (a dead magnetometer: see
+  :func:`heading_untrusted`) has an arbitrary yaw, so its relative orientation and relative
+  acceleration (its 3 + 9 numbers of set 1) say nothing; they are set to 0 and its bit to 1,
+  and the network, trained with such leaves, ignores them. The features of the other leaves do
+  not depend on an untrusted leaf's readings at all.
 
 For each frame, with the root's orientation ``R_GR`` (root bone or sensor frame to G):
 
@@ -23,10 +35,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...constants import LEAF_INDICES, NUM_IMUS, ROOT_INDEX
+from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES, ROOT_INDEX
 
-#: Number of features per frame.
+#: Number of features per frame of set 1 (the pose features; the poser's input).
 NUM_FEATURES: int = 3 + 5 * 3 + 5 * 9
+#: Features per frame of each feature set.
+FEATURE_SET_SIZES: dict[int, int] = {1: NUM_FEATURES, 2: NUM_FEATURES + NUM_LEAVES}
+#: The feature set new correctors are trained on.
+CURRENT_FEATURE_SET: int = 2
+#: Where set 2's "heading untrusted" bits start.
+UNTRUSTED_SLICE = slice(NUM_FEATURES, NUM_FEATURES + NUM_LEAVES)
 #: Unit gravity direction in G (z up).
 _DOWN_G = np.array([0.0, 0.0, -1.0])
 
@@ -69,3 +87,52 @@ def corrector_features(R_GB: np.ndarray, acc_G: np.ndarray) -> np.ndarray:
         [g_R, a_RL.reshape(*lead, 15), R_RL.reshape(*lead, 45)], axis=-1
     )
     return out.astype(np.float32)
+
+
+def heading_untrusted(mag_missing: np.ndarray) -> np.ndarray:
+    """(T, 6) bool "magnetometer sample missing" -> (T, 6) bool "heading never anchored".
+
+    True at frame t for an IMU that has had no magnetometer sample at frames 0..t: the base
+    filter started its heading without a field and has never corrected it (a dead magnetometer),
+    so its yaw is arbitrary. A magnetometer that drops out later leaves the heading trusted (the
+    filter then runs on its gyroscope, as in a disturbance, which the corrector is for).
+    """
+    m = np.asarray(mag_missing, dtype=bool)
+    if m.ndim != 2 or m.shape[1] != NUM_IMUS:
+        raise ValueError(f"mag_missing has shape {m.shape}, expected (T, {NUM_IMUS})")
+    return ~np.logical_or.accumulate(~m, axis=0)
+
+
+def corrector_inputs(R_GB: np.ndarray, acc_G: np.ndarray, untrusted: np.ndarray | None = None,
+                     feature_set: int = CURRENT_FEATURE_SET) -> np.ndarray:
+    """The corrector's input features of ``feature_set`` (see the module docstring).
+
+    R_GB: (..., 6, 3, 3) orientation to G; acc_G: (..., 6, 3) free acceleration in G, m/s^2;
+    untrusted: (..., 6) bool heading untrusted per IMU (None: all trusted; the root's entry is
+    not an input: with an untrusted root no correction is applied, see
+    :func:`~.inference.correct_readings`; set 1 ignores it). Returns (..., 63) or (..., 68)
+    float32.
+    """
+    if feature_set not in FEATURE_SET_SIZES:
+        raise ValueError(f"unknown corrector feature set {feature_set!r}; known: "
+                         f"{sorted(FEATURE_SET_SIZES)}")
+    f = corrector_features(R_GB, acc_G)
+    if feature_set == 1:
+        return f
+    lead = f.shape[:-1]
+    if untrusted is None:
+        bits = np.zeros((*lead, NUM_LEAVES), dtype=np.float32)
+    else:
+        u = np.asarray(untrusted, dtype=bool)
+        if u.shape != (*lead, NUM_IMUS):
+            raise ValueError(f"untrusted has shape {u.shape}, expected {(*lead, NUM_IMUS)}")
+        u_leaf = u[..., list(LEAF_INDICES)]  # (..., 5)
+        bits = u_leaf.astype(np.float32)
+        if u_leaf.any():
+            acc = f[..., 3:18].reshape(*lead, NUM_LEAVES, 3)
+            rot = f[..., 18:63].reshape(*lead, NUM_LEAVES, 9)
+            acc[u_leaf] = 0.0
+            rot[u_leaf] = 0.0
+            f = np.concatenate([f[..., :3], acc.reshape(*lead, 15), rot.reshape(*lead, 45)],
+                               axis=-1)
+    return np.concatenate([f, bits], axis=-1).astype(np.float32)

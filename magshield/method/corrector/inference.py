@@ -13,6 +13,15 @@
   weight and the rotation of the leaves, one frame at a time (compiled features and correction,
   :mod:`.kernels`, when the network takes the layout they compute; numpy otherwise).
 - :func:`correct_readings` is the batch version on a :class:`~magshield.readings.Readings`.
+
+**Untrusted headings** (a dead magnetometer: an IMU that has had no magnetometer sample since
+the start, :func:`~.features.heading_untrusted`). Such an IMU's yaw is arbitrary, so (1) it is
+left out of the "any IMU disturbed" signal that drives the weight (it is missing data, not a
+disturbance), (2) its leaf gets no correction (``Delta`` 0: the network has no label for it),
+(3) with feature set 2 the network is told (its bit) and does not see that leaf's readings, and
+(4) when the root's heading is untrusted no leaf is corrected (every label is relative to the
+root). A magnetometer that stops later is not untrusted: its IMU runs on the gyroscope as in a
+disturbance, and the weight rises as for one.
 """
 
 from __future__ import annotations
@@ -24,11 +33,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES
+from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES, ROOT_INDEX
 from ...readings import Readings
 from ..lstm_kernel import WEIGHT_DTYPES, FastLSTM, make_lstm
 from . import kernels as _kernels
-from .features import NUM_FEATURES, bone_orientations, corrector_features
+from .features import bone_orientations, corrector_inputs, heading_untrusted
 from .model import CheckpointError, YawCorrectorNet, load_checkpoint
 from .weight import WeightSchedule, any_disturbed, apply_yaw_correction, corrector_weight
 
@@ -57,7 +66,8 @@ class YawCorrector:
                 batch_size: int = 1024) -> np.ndarray:
         """Predicted ``Delta`` for whole sequences, each starting from a zero LSTM state.
 
-        features: (T, 63) or (B, T, 63). Returns (T, 5) or (B, T, 5) rad.
+        features: (T, F) or (B, T, F), F = ``config.num_features``. Returns (T, 5) or (B, T, 5)
+        rad.
         """
         if precision not in _PRECISIONS:
             raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
@@ -65,8 +75,9 @@ class YawCorrector:
         single = x.ndim == 2
         if single:
             x = x[None]
-        if x.ndim != 3 or x.shape[-1] != NUM_FEATURES:
-            raise ValueError(f"features have shape {np.shape(features)}, expected (..., T, 63)")
+        F = self.config.num_features
+        if x.ndim != 3 or x.shape[-1] != F:
+            raise ValueError(f"features have shape {np.shape(features)}, expected (..., T, {F})")
         out = np.empty(x.shape[:2] + (NUM_LEAVES,), dtype=np.float64)
         with torch.inference_mode(), torch.autocast(
             "cpu", dtype=torch.bfloat16, enabled=(precision == "bfloat16")
@@ -95,7 +106,7 @@ class CorrectorStream:
         self._lstm.reset()
 
     def step(self, feature: np.ndarray) -> np.ndarray:
-        """One frame: feature (63,) -> Delta (5,) rad."""
+        """One frame: feature (F,) -> Delta (5,) rad."""
         cs = self._lstm.step(feature).reshape(-1, 2)
         return np.arctan2(cs[:, 1], cs[:, 0]).astype(np.float64)
 
@@ -167,6 +178,7 @@ class StreamingCorrector:
         self.schedule = self.params.weight_schedule()
         self.stream = corrector.stream(self.params.stream_weights)
         self.R_SB = R_SB if corrector.config.orientation_frame == "bone" else None
+        self.feature_set = corrector.config.feature_set
         self.w = 0.0
         self.delta = np.zeros(NUM_LEAVES)
         self._t_last: float | None = None
@@ -189,13 +201,16 @@ class StreamingCorrector:
             self._R_tmp = np.empty((NUM_IMUS, 3, 3))
 
     def step(self, R_GS: np.ndarray, acc_G: np.ndarray, gyr_G: np.ndarray, disturbed: bool,
-             t: float, usable: bool = True
+             t: float, usable: bool = True, untrusted: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, bool]:
         """One frame. R_GS (6, 3, 3), acc_G (6, 3) m/s^2, gyr_G (6, 3) rad/s in G; disturbed:
-        any IMU flagged; t: timestamp, s; usable: the base filter's verdict on the frame.
+        any IMU with a trusted heading flagged (leave untrusted IMUs out, see the module
+        text); t: timestamp, s; usable: the base filter's verdict on the frame; untrusted:
+        (6,) bool heading untrusted per IMU (None: all trusted).
 
-        Returns corrected (R_GS, acc_G, gyr_G), Delta (5,) rad, the weight and whether the
-        frame was usable (False: Delta and the weight are the last usable frame's)."""
+        Returns corrected (R_GS, acc_G, gyr_G), Delta (5,) rad (0 on untrusted leaves, all 0
+        with an untrusted root), the weight and whether the frame was usable (False: Delta and
+        the weight are the last usable frame's)."""
         t = float(t)
         if self._t_last is None:
             dt = 0.0
@@ -203,7 +218,7 @@ class StreamingCorrector:
             dt = max(t - self._t_last, 0.0)
         self._t_last = t
         K = self._K
-        if K is not None:
+        if K is not None and (untrusted is None or not np.any(untrusted)):
             R = np.ascontiguousarray(R_GS, dtype=float)
             a = np.ascontiguousarray(acc_G, dtype=float)
             g = np.ascontiguousarray(gyr_G, dtype=float)
@@ -213,10 +228,12 @@ class StreamingCorrector:
                     R, a, g, disturbed, dt, bool(usable) and finite, self._eye)
                 return R_c, a_c, g_c, self.delta.copy(), w, usable
         R_GB = bone_orientations(R_GS, self.R_SB)
-        feat = corrector_features(R_GB, acc_G)
+        feat = corrector_inputs(R_GB, acc_G, untrusted, self.feature_set)
         usable = bool(usable) and bool(np.isfinite(feat).all())
         if usable:
             self.delta = self.stream.step(feat)
+            if untrusted is not None:
+                self.delta = self.delta * _trusted_leaves(np.asarray(untrusted, bool))
             self._update_weight(disturbed, dt)
         w = self.w if self.params.force_weight is None else float(self.params.force_weight)
         R, a, g, _ = apply_yaw_correction(
@@ -268,8 +285,11 @@ def correct_readings(
     Frames that are not usable (``readings.extras["valid"]`` False on any IMU, or non-finite
     features) never enter the LSTM: it runs over the usable frames only, and the unusable ones
     hold the last usable correction and weight; the five leaves are marked not ``valid`` there.
+    Headings are untrusted (module text) from ``readings.extras["mag_missing"]`` (T, 6), which
+    :func:`~magshield.method.pipeline.run_method` always sets (none when absent).
     The result carries ``yaw_correction`` (T, 5) = ``w * Delta`` applied to the leaves (rad),
-    ``delta`` (T, 5) the prediction, ``weight`` (T,) and ``corrector_usable`` (T,) bool.
+    ``delta`` (T, 5) the prediction (0 on untrusted leaves), ``weight`` (T,),
+    ``corrector_usable`` (T,) bool and ``heading_untrusted`` (T, 6) bool.
     """
     params = params or CorrectorParams()
     frame = corrector.config.orientation_frame
@@ -282,7 +302,10 @@ def correct_readings(
     else:
         R_GB = np.asarray(readings.R_GS, float)
     T = readings.num_frames
-    feats = corrector_features(R_GB, readings.acc_G)
+    missing = readings.extras.get("mag_missing")
+    untrusted = (np.zeros((T, NUM_IMUS), bool) if missing is None
+                 else heading_untrusted(np.asarray(missing, bool)))
+    feats = corrector_inputs(R_GB, readings.acc_G, untrusted, corrector.config.feature_set)
     valid_in = readings.extras.get("valid")
     usable = np.isfinite(feats).all(axis=1)
     if valid_in is not None:
@@ -295,8 +318,11 @@ def correct_readings(
         last = np.maximum.accumulate(np.where(usable, np.arange(T), -1))
         pos = np.searchsorted(idx, np.maximum(last, 0))
         delta = np.where((last >= 0)[:, None], delta_u[np.minimum(pos, idx.size - 1)], 0.0)
-    # The weight follows the detector's decision (paper 4.2), else the filter's use flags.
-    disturbed = any_disturbed(readings.extras.get("detector_flag", readings.mag_used))
+    delta = delta * _trusted_leaves(untrusted)
+    # The weight follows the detector's decision (paper 4.2), else the filter's use flags; an
+    # IMU with an untrusted heading (no magnetometer) is missing data, not a disturbance.
+    flags = np.asarray(readings.extras.get("detector_flag", readings.mag_used), bool)
+    disturbed = any_disturbed(flags | untrusted)
     w = corrector_weight(disturbed, readings.t, params.weight_schedule(), usable=usable)
     if params.force_weight is not None:
         w = np.full(T, float(params.force_weight))
@@ -315,6 +341,7 @@ def correct_readings(
     extras["delta"] = delta
     extras["weight"] = w
     extras["corrector_usable"] = usable
+    extras["heading_untrusted"] = untrusted
     out_params = dict(readings.params)
     sched = params.weight_schedule()
     out_params["corrector"] = {
@@ -328,6 +355,14 @@ def correct_readings(
         t=readings.t, R_GS=R_GS, acc_G=acc_G, gyr_G=gyr_G, mag_used=readings.mag_used,
         method=method_name, params=out_params, extras=extras,
     )
+
+
+def _trusted_leaves(untrusted: np.ndarray) -> np.ndarray:
+    """(..., 6) bool untrusted -> (..., 5) float 1 where a leaf may be corrected: its own heading
+    and the root's are trusted."""
+    u = np.asarray(untrusted, bool)
+    ok = ~u[..., list(LEAF_INDICES)] & ~u[..., ROOT_INDEX : ROOT_INDEX + 1]
+    return ok.astype(float)
 
 
 _CACHE: dict[str, YawCorrector] = {}

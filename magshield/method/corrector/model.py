@@ -1,9 +1,11 @@
 """YawCorrector network and its checkpoint file (paper section 4.2.1 and implementation details).
 
-Network (as in the paper and its official release): Linear 63 -> 256 + ReLU, LSTM 256 x 2 layers
-(dropout 0.4 between layers while training), Linear 256 -> 10 = (cos, sin) per leaf; the angle
-is ``atan2(sin, cos)``. Inputs are normalised inside the network by the training set's feature
-mean and standard deviation, stored as buffers (so they travel with the weights).
+Network (as in the paper and its official release): Linear F -> 256 + ReLU (F = 63 features of
+set 1, the paper's, or 68 of set 2 with the "heading untrusted" bits, :mod:`.features`), LSTM
+256 x 2 layers (dropout 0.4 between layers while training), Linear 256 -> 10 = (cos, sin) per
+leaf; the angle is ``atan2(sin, cos)``. Inputs are normalised inside the network by the
+training set's feature mean and standard deviation, stored as buffers (so they travel with the
+weights).
 
 Loss (documented choice): mean squared error between the predicted (cos, sin) and
 ``(cos Delta, sin Delta)``. Unlike an L2 on the angle (the paper's equation) it has no jump at
@@ -11,7 +13,7 @@ Loss (documented choice): mean squared error between the predicted (cos, sin) an
 
 Checkpoint (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
 ``schema`` (:data:`CHECKPOINT_SCHEMA`), ``config`` (:class:`CorrectorConfig` as a dict),
-``state_dict`` (weights and the normalisation buffers), ``feature_mean`` / ``feature_std`` (63,)
+``state_dict`` (weights and the normalisation buffers), ``feature_mean`` / ``feature_std`` (F,)
 (also as plain lists, for reading without torch), ``metrics`` (training and validation figures),
 ``training`` (command, seeds, data manifest).
 """
@@ -31,7 +33,7 @@ from ...config import from_mapping
 from ...constants import NUM_LEAVES
 from ...errors import InputError
 from ...io import atomic_open
-from .features import NUM_FEATURES
+from .features import CURRENT_FEATURE_SET, FEATURE_SET_SIZES, UNTRUSTED_SLICE
 
 CHECKPOINT_SCHEMA = "magshield.yaw_corrector/1"
 _WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
@@ -39,10 +41,12 @@ _WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 DEFAULT_WEIGHTS_PATH = _WEIGHTS_DIR / "yaw_corrector.pt"
 #: Shipped correctors by name (``CorrectorParams.weights`` may name one): ``default`` for the
 #: default base filter, ``v3_eskf_huber`` for the ESKF with the Huber-weighted gravity update
-#: (the earlier default base; see ``magshield/weights/README.md``).
+#: (the earlier default base), ``naive`` the naive-synthesis ablation of ``default`` (see
+#: ``magshield/weights/README.md``).
 SHIPPED_CORRECTORS: dict[str, Path] = {
     "default": DEFAULT_WEIGHTS_PATH,
     "v3_eskf_huber": _WEIGHTS_DIR / "yaw_corrector_v3_eskf_huber.pt",
+    "naive": _WEIGHTS_DIR / "yaw_corrector_naive.pt",
 }
 
 
@@ -65,13 +69,28 @@ class CheckpointError(InputError):
 class CorrectorConfig:
     """Shape of the network (paper defaults) and what its inputs mean."""
 
-    num_features: int = NUM_FEATURES
+    #: Which input features (:data:`~.features.FEATURE_SET_SIZES`); checkpoints written before
+    #: the key existed are set 1 (63 features).
+    feature_set: int = CURRENT_FEATURE_SET
+    #: None: the feature set's size.
+    num_features: int | None = None
     hidden: int = 256
     num_layers: int = 2
     dropout: float = 0.4
     num_leaves: int = NUM_LEAVES
     #: "bone" (R_GB = R_GS @ calib_R_SB) or "sensor" (R_GS): which orientations the features use.
     orientation_frame: str = "bone"
+
+    def __post_init__(self) -> None:
+        if self.feature_set not in FEATURE_SET_SIZES:
+            raise ValueError(f"feature_set must be one of {sorted(FEATURE_SET_SIZES)}, "
+                             f"got {self.feature_set!r}")
+        n = FEATURE_SET_SIZES[self.feature_set]
+        if self.num_features is None:
+            self.num_features = n
+        elif self.num_features != n:
+            raise ValueError(f"num_features is {self.num_features}, feature set "
+                             f"{self.feature_set} has {n}")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> CorrectorConfig:
@@ -86,7 +105,7 @@ class CorrectorConfig:
 class YawCorrectorNet(nn.Module):
     """Linear + ReLU, 2-layer LSTM, linear (cos, sin) head.
 
-    forward(x: (B, T, 63) float features, state=None) -> (cs: (B, T, 5, 2), state) where
+    forward(x: (B, T, F) float features, state=None) -> (cs: (B, T, 5, 2), state) where
     cs[..., 0] ~ cos Delta, cs[..., 1] ~ sin Delta and state is the LSTM's (h, c).
     """
 
@@ -104,7 +123,7 @@ class YawCorrectorNet(nn.Module):
         self.head = nn.Linear(c.hidden, 2 * c.num_leaves)
 
     def set_normalisation(self, mean: np.ndarray, std: np.ndarray) -> None:
-        """Feature mean / std (63,) from the training set (std floored to avoid blow-ups)."""
+        """Feature mean / std (F,) from the training set (std floored to avoid blow-ups)."""
         self.feature_mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float32))
         self.feature_std.copy_(torch.as_tensor(np.asarray(std), dtype=torch.float32))
 
@@ -124,10 +143,26 @@ def angles_from_cs(cs: torch.Tensor | np.ndarray) -> np.ndarray:
     return np.arctan2(cs[..., 1], cs[..., 0])
 
 
-def cs_loss(cs: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """MSE between predicted (cos, sin) (..., 5, 2) and the target angles' (..., 5)."""
+def cs_loss(cs: torch.Tensor, delta: torch.Tensor,
+            keep: torch.Tensor | None = None) -> torch.Tensor:
+    """MSE between predicted (cos, sin) (..., 5, 2) and the target angles' (..., 5).
+
+    keep: optional (..., 5) 0/1 weights; leaves with 0 (an untrusted heading: its label, the
+    leaf's yaw error, is arbitrary) do not count. The mean is over the kept entries."""
     target = torch.stack([torch.cos(delta), torch.sin(delta)], dim=-1)
-    return torch.mean((cs.float() - target) ** 2)
+    sq = (cs.float() - target) ** 2
+    if keep is None:
+        return torch.mean(sq)
+    k = keep.float()[..., None].expand_as(sq)
+    return (sq * k).sum() / torch.clamp(k.sum(), min=1.0)
+
+
+def leaf_keep(x: torch.Tensor | np.ndarray, feature_set: int) -> torch.Tensor | np.ndarray | None:
+    """The (..., 5) loss weights of features ``x`` (..., F): 1 - the "heading untrusted" bits of
+    set 2, None for set 1 (every leaf counts)."""
+    if feature_set < 2:
+        return None
+    return 1.0 - x[..., UNTRUSTED_SLICE]
 
 
 def save_checkpoint(
@@ -175,14 +210,16 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> tuple[YawCorrector
             f"{path}: checkpoint schema is {payload['schema']!r}, this version reads "
             f"{CHECKPOINT_SCHEMA!r}; retrain with: {MAKE_WEIGHTS_COMMAND}"
         )
+    raw_config = payload.get("config")
+    if isinstance(raw_config, dict) and "feature_set" not in raw_config:
+        raw_config = {**raw_config, "feature_set": 1}  # written before feature sets existed
     try:
-        config = CorrectorConfig.from_dict(payload.get("config"))
+        config = CorrectorConfig.from_dict(raw_config)
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad 'config': {e}") from None
-    if config.num_features != NUM_FEATURES or config.num_leaves != NUM_LEAVES:
+    if config.num_leaves != NUM_LEAVES:
         raise CheckpointError(
-            f"{path}: network takes {config.num_features} features / {config.num_leaves} leaves, "
-            f"this version makes {NUM_FEATURES} / {NUM_LEAVES}"
+            f"{path}: network corrects {config.num_leaves} leaves, this version has {NUM_LEAVES}"
         )
     net = YawCorrectorNet(config)
     state = payload.get("state_dict")

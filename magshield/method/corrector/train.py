@@ -1,9 +1,13 @@
 """Training the yaw corrector from synthesised shards (``magshield train``).
 
-Data: the ``.npz`` shards written by ``magshield synth`` (:data:`SHARD_SCHEMA`): per frame the 63
-features, the labels ``Delta`` (5, rad) and the detector flags, with sequence offsets and JSON
+Data: the ``.npz`` shards written by ``magshield synth`` (:data:`SHARD_SCHEMA`): per frame the
+corrector's features (63 of feature set 1 or 68 of set 2, :mod:`.features`; the width says
+which), the labels ``Delta`` (5, rad) and the detector flags, with sequence offsets and JSON
 metadata per sequence (``clip_key`` names the motion). The split is by motion: every sequence whose
 ``clip_key`` falls in the validation set goes there, so validation motion is never trained on.
+
+With feature set 2 a leaf whose heading is untrusted (its bit set) does not count in the loss
+or the validation figures: its label is the leaf's arbitrary yaw error.
 
 Training: random windows of ``seq_len`` frames (sequence chunks, zero initial LSTM state), Adam,
 batch 256, MSE on (cos, sin) (see :mod:`.model`), cosine learning-rate decay, gradient clipping,
@@ -21,7 +25,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +37,8 @@ from ...constants import NUM_IMUS, NUM_LEAVES
 from ...errors import ShardError
 from ...io import read_npz
 from ...recording import load_npz
-from .features import NUM_FEATURES
-from .model import CorrectorConfig, YawCorrectorNet, cs_loss, save_checkpoint
+from .features import FEATURE_SET_SIZES
+from .model import CorrectorConfig, YawCorrectorNet, cs_loss, leaf_keep, save_checkpoint
 
 SHARD_SCHEMA = "magshield.synth_shard/1"
 
@@ -85,6 +89,11 @@ class SequenceSet:
     meta: list[dict[str, Any]]
 
     @property
+    def feature_set(self) -> int:
+        """Which feature set the features are (from their width)."""
+        return feature_set_of_width(self.features.shape[1])
+
+    @property
     def num_sequences(self) -> int:
         return len(self.meta)
 
@@ -104,6 +113,15 @@ class SequenceSet:
         )
 
 
+def feature_set_of_width(width: int, where: str = "features") -> int:
+    """The feature set with ``width`` features per frame; ShardError naming ``where`` if none."""
+    for fs, n in FEATURE_SET_SIZES.items():
+        if n == width:
+            return fs
+    raise ShardError(f"{where} have {width} columns; the corrector's feature sets have "
+                     f"{sorted(FEATURE_SET_SIZES.values())}")
+
+
 def read_shard(path: Path) -> SequenceSet:
     """One shard file -> :class:`SequenceSet`; errors name the file and the key."""
     a = load_npz(path, ShardError)
@@ -114,10 +132,9 @@ def read_shard(path: Path) -> SequenceSet:
         raise ShardError(f"{path}: key 'schema' is {str(a['schema'])!r}, expected {SHARD_SCHEMA!r}")
     f, y, m, off = a["features"], a["labels"], a["mag_used"], a["seq_offsets"].astype(np.int64)
     N = f.shape[0]
-    if f.shape != (N, NUM_FEATURES):
-        raise ShardError(
-            f"{path}: key 'features' has shape {f.shape}, expected (N, {NUM_FEATURES})"
-        )
+    if f.ndim != 2:
+        raise ShardError(f"{path}: key 'features' has shape {f.shape}, expected (N, F)")
+    feature_set_of_width(f.shape[1], f"{path}: key 'features'")
     if y.shape != (N, NUM_LEAVES):
         raise ShardError(f"{path}: key 'labels' has shape {y.shape}, expected ({N}, {NUM_LEAVES})")
     if m.shape != (N, NUM_IMUS):
@@ -202,23 +219,28 @@ def evaluate(net: YawCorrectorNet, data: SequenceSet, window: int, bf16: bool = 
     L = int(min(window, data.lengths.min()))
     starts = _val_windows(data, L)
     net.eval()
-    err, base, loss, n = 0.0, 0.0, 0.0, 0
+    fs = data.feature_set
+    err, base, loss, n, kept = 0.0, 0.0, 0.0, 0, 0.0
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         for a in range(0, len(starts), batch):
             idx = starts[a : a + batch, None] + np.arange(L)
-            x = torch.from_numpy(data.features[idx])
+            feats = data.features[idx]
+            x = torch.from_numpy(feats)
             y = torch.from_numpy(data.labels[idx])
             cs, _ = net(x)
-            loss += float(cs_loss(cs, y)) * len(idx)
+            keep = leaf_keep(feats, fs)
+            keep = np.ones(data.labels[idx].shape, np.float32) if keep is None else keep
+            loss += float(cs_loss(cs, y, torch.from_numpy(keep))) * len(idx)
             cs = cs.float().numpy()
             pred = np.arctan2(cs[..., 1], cs[..., 0])
             d = np.angle(np.exp(1j * (data.labels[idx] - pred)))
-            err += float(np.abs(d).mean()) * len(idx)
-            base += float(np.abs(data.labels[idx]).mean()) * len(idx)
+            err += float((np.abs(d) * keep).sum())
+            base += float((np.abs(data.labels[idx]) * keep).sum())
+            kept += float(keep.sum())
             n += len(idx)
-    n = max(n, 1)
-    return {"loss": loss / n, "mean_abs_delta_deg": float(np.degrees(base / n)),
-            "mean_abs_residual_deg": float(np.degrees(err / n)), "windows": n, "window": L}
+    n, kept = max(n, 1), max(kept, 1.0)
+    return {"loss": loss / n, "mean_abs_delta_deg": float(np.degrees(base / kept)),
+            "mean_abs_residual_deg": float(np.degrees(err / kept)), "windows": n, "window": L}
 
 
 # ---- streaming from shards (memory independent of the data size) ----------------------------
@@ -335,15 +357,24 @@ class ShardStream(torch.utils.data.IterableDataset):
 
 def shard_feature_stats(paths: list[Path], val_keys: set[str], bases: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, int, int, int]:
-    """(mean (63,), std (63,), train frames, train sequences, longest train sequence) over the
-    training side, one shard in memory at a time (float64 sums)."""
-    n, total, sq = 0, np.zeros(NUM_FEATURES), np.zeros(NUM_FEATURES)
+    """(mean (F,), std (F,), train frames, train sequences, longest train sequence) over the
+    training side, one shard in memory at a time (float64 sums). Every shard must hold the same
+    feature set (ShardError naming the first that does not)."""
+    n, total, sq = 0, None, None
     seqs, longest = 0, 0
+    width = None
     for i, p in enumerate(paths):
         s = _side(read_shard(p), val_keys, False, int(bases[i]))
+        if width is None:
+            width = s.features.shape[1]
+        elif s.features.shape[1] != width:
+            raise ShardError(f"{p}: {s.features.shape[1]} features per frame, the shards before "
+                             f"it {width}: shards of different feature sets")
         if s.num_sequences == 0:
             continue
         f = s.features.astype(np.float64)
+        if total is None:
+            total, sq = np.zeros(width), np.zeros(width)
         n += f.shape[0]
         total += f.sum(0)
         sq += (f * f).sum(0)
@@ -373,7 +404,8 @@ def validation_set(paths: list[Path], val_keys: set[str], bases: np.ndarray,
         if keep:
             parts.append(s.subset(np.asarray(keep)))
     if not parts:
-        return SequenceSet(np.zeros((0, NUM_FEATURES), np.float32),
+        width = read_shard(paths[0]).features.shape[1] if paths else FEATURE_SET_SIZES[1]
+        return SequenceSet(np.zeros((0, width), np.float32),
                            np.zeros((0, NUM_LEAVES), np.float32), np.zeros((0, NUM_IMUS), bool),
                            np.zeros(1, np.int64), [])
     offs, m = [np.zeros(1, np.int64)], 0
@@ -444,9 +476,11 @@ def _fit(next_batch, mean: np.ndarray, std: np.ndarray, L: int, va: SequenceSet,
          out_path: str | os.PathLike, cfg: TrainConfig, model_config: CorrectorConfig | None,
          training_info: dict[str, Any] | None, log, data_info: dict[str, Any]
          ) -> dict[str, Any]:
-    """The training loop over ``next_batch() -> (x (B, L, 63), y (B, L, 5))``; saves, returns
-    the metrics."""
-    mcfg = model_config or CorrectorConfig()
+    """The training loop over ``next_batch() -> (x (B, L, F), y (B, L, 5))``; saves, returns
+    the metrics. The feature set is that of the data (from ``mean``'s width)."""
+    fs = feature_set_of_width(int(np.asarray(mean).shape[0]))
+    # The network takes the data's feature set (a given config's other settings are kept).
+    mcfg = replace(model_config or CorrectorConfig(), feature_set=fs, num_features=None)
     torch.set_num_threads(max(1, min(int(cfg.threads), os.cpu_count() or 1)))
     torch.manual_seed(cfg.seed)
     net = YawCorrectorNet(mcfg)
@@ -465,7 +499,7 @@ def _fit(next_batch, mean: np.ndarray, std: np.ndarray, L: int, va: SequenceSet,
         x, y = next_batch()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             cs, _ = net(x)
-        loss = cs_loss(cs, y)
+        loss = cs_loss(cs, y, leaf_keep(x, fs))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)

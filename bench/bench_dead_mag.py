@@ -1,0 +1,97 @@
+"""A dead magnetometer must not hurt the neighbours: detector vs magshield, per IMU.
+
+One IMU's magnetometer reads zeros from the start (its heading is never anchored: gyroscope
+only, from an arbitrary yaw). The pose-aware detector alone leaves the other IMUs as they were;
+this bench checks that the corrector does too, in scenes where it acts (the detector flags and
+the weight rises): held-out sessions (seeds 100-102) in the held-out random rooms 900000+,
+plus the office walk of ``bench_gaps.py``. Prints the heading RMSE per IMU (deg,
+first 2 s left out), the mean heading RMSE over the five neighbours of the dead IMU and the mean
+leaf-minus-root yaw error over its neighbour leaves, for the detector and magshield, with every
+magnetometer working and with the dead one; then magshield minus detector on the neighbours,
+averaged over the cases, healthy and with the dead magnetometer (the corrector's own effect, and
+its effect when one IMU is dead).
+
+    OMP_NUM_THREADS=1 python bench/bench_dead_mag.py [--weights PATH_OR_NAME] [--dead rarm,lleg]
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from magshield.constants import IMU_NAMES, ROOT_INDEX
+from magshield.eval.metrics import evaluate
+from magshield.method.pipeline import run_method
+
+
+def _cases(duration: float, rooms: int):
+    from magshield.sim.clips import make_clip
+    from magshield.sim.random_room import random_room
+    from magshield.sim.simulate import simulate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield "office walk_turns", simulate(make_clip("walk_turns", seed=0), scene="office",
+                                            sensor="consumer", seed=0)
+        for k in range(rooms):
+            name, scene, seed = f"room {900000 + k} session", random_room(900000 + k), 100 + k % 3
+            clip = make_clip("session", duration_s=duration, seed=seed, scene=scene)
+            yield name, simulate(clip, scene=scene, sensor="consumer", seed=seed,
+                                 grow_room=True)
+
+
+def _scores(rec, rd) -> tuple[np.ndarray, np.ndarray]:
+    """Per IMU: heading RMSE and leaf-minus-root yaw MAE (nan for the root), deg."""
+    ev = evaluate(rec, rd, {"warmup_s": 2.0})["per_imu"]
+    h = np.array([ev[n]["heading_rmse_deg"] for n in IMU_NAMES])
+    lr = np.array([ev[n].get("leaf_root_yaw_mae_deg", np.nan) if i != ROOT_INDEX else np.nan
+                   for i, n in enumerate(IMU_NAMES)], float)
+    return h, lr
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", default=None, help="corrector weights (default: shipped)")
+    ap.add_argument("--dead", default="larm,rarm,lleg,head",
+                    help="IMUs to kill, one at a time")
+    ap.add_argument("--duration", type=float, default=40.0, help="session length, s")
+    ap.add_argument("--rooms", type=int, default=4, help="held-out random rooms 900000+")
+    args = ap.parse_args()
+    params = {"corrector": {"weights": args.weights}} if args.weights else None
+    head = " ".join(f"{n:>6s}" for n in IMU_NAMES)
+    print(f"{'case':20s} {'dead':5s} {'method':10s} {head}  nb.head nb.leaf-root  w>0.5")
+    # (magshield - detector) on the neighbours, per case: with every magnetometer, with one dead
+    diffs: dict[str, list[tuple[float, float]]] = {"healthy": [], "dead": []}
+    for name, rec in _cases(args.duration, args.rooms):
+        for dead in [None, *args.dead.split(",")]:
+            r = rec
+            if dead is not None:
+                r = rec.take(np.arange(rec.num_frames))
+                r.mag_S = np.array(r.mag_S, copy=True)
+                r.mag_S[:, IMU_NAMES.index(dead)] = 0.0
+            nb = np.array([n != dead for n in IMU_NAMES])
+            res = {}
+            for m in ("detector", "magshield"):
+                rd = run_method(r, m, params=params if m == "magshield" else None)
+                h, lr = _scores(r, rd)
+                res[m] = (float(h[nb].mean()), float(np.nanmean(lr[nb])))
+                w = float(np.mean(rd.extras["weight"] > 0.5)) if m == "magshield" else 0.0
+                print(f"{name:20s} {dead or '-':5s} {m:10s} " + " ".join(f"{x:6.1f}" for x in h)
+                      + f"  {res[m][0]:7.2f} {res[m][1]:12.2f}  {w:5.2f}", flush=True)
+            d = (res["magshield"][0] - res["detector"][0], res["magshield"][1] - res["detector"][1])
+            if dead is None:
+                diffs["healthy"].append(d)
+            else:
+                diffs["dead"].append(d)
+    print("\nmagshield minus detector on the neighbours of the dead IMU (deg; mean over cases):")
+    for k, v in diffs.items():
+        a = np.array(v)
+        print(f"  {k:8s} ({len(v):2d} runs): heading RMSE {a[:, 0].mean():+.2f} (worst "
+              f"{a[:, 0].max():+.2f}), leaf-root yaw {a[:, 1].mean():+.2f} "
+              f"(worst {a[:, 1].max():+.2f})")
+
+
+if __name__ == "__main__":
+    main()
