@@ -18,7 +18,8 @@ def _net(hidden: int = 32, seed: int = 0):
     from magshield.method.corrector.model import CorrectorConfig, YawCorrectorNet
 
     torch.manual_seed(seed)
-    net = YawCorrectorNet(CorrectorConfig(hidden=hidden))
+    # feature set 1 (63 features): the layout the compiled kernels compute (FEATURE_LAYOUT)
+    net = YawCorrectorNet(CorrectorConfig(hidden=hidden, feature_set=1))
     rng = np.random.default_rng(seed)
     net.set_normalisation(rng.normal(size=63) * 0.1, rng.uniform(0.5, 2.0, size=63))
     return net.eval()
@@ -190,3 +191,29 @@ def test_the_kernels_float32_exp_is_within_a_few_ulp():
     want = np.exp(np.clip(x.astype(float), -87, 88))
     assert np.isfinite(out).all()
     np.testing.assert_allclose(out, want, rtol=3e-7)
+
+
+def test_fast_stream_with_a_dead_magnetometer_takes_the_general_path(rec, tmp_path):
+    """An IMU with no magnetometer sample yet has an untrusted heading: the compiled path (which
+    does not know about it) leaves those frames to the general path, with the same numbers."""
+    from magshield.method.corrector.inference import CorrectorParams
+    from magshield.method.corrector.model import save_checkpoint
+    from magshield.method.params import MagShieldParams
+    from magshield.method.pipeline import calibration_of
+    from magshield.method.stream import MagShieldStream
+
+    weights = str(save_checkpoint(tmp_path / "c.pt", _net(hidden=32, seed=2)))
+    params = MagShieldParams(corrector=CorrectorParams(weights=weights))
+    R_SB, p_B = calibration_of(rec)
+    fast = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    ref = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    assert fast._fast is not None
+    mag = rec.mag_S.copy()
+    mag[:, 1] = 0.0  # rarm's magnetometer is dead
+    for j in range(0, rec.num_frames, 2):
+        a = fast.step(rec.acc_S[j], rec.gyr_S[j], mag[j], rec.t[j])
+        b = ref.step_general(rec.acc_S[j], rec.gyr_S[j], mag[j], rec.t[j])
+        assert a.weight == b.weight and a.disturbed == b.disturbed
+        np.testing.assert_array_equal(a.delta[1], 0.0)  # rarm is leaf 1: never corrected
+        np.testing.assert_allclose(a.R_GS, b.R_GS, atol=1e-9)
+    assert not fast._all_anchored
