@@ -6,9 +6,11 @@ import pytest
 from magshield import rotations as rot
 from magshield.constants import IMU_JOINTS, IMU_NAMES
 from magshield.method.detector import (
+    MAG_MISSING_NORM,
     DetectorParams,
     detect,
     detect_from_ok,
+    mag_missing,
     nearest_neighbours,
     norm_ok,
 )
@@ -137,3 +139,19 @@ def test_compiled_pose_flags_equal_numpy(monkeypatch):
     np.testing.assert_array_equal(fast, slow)
     np.testing.assert_array_equal(slow, detect_from_ok(ok, src.positions_from_bones(R_GB), 3))
     assert (~slow).sum() > (~ok).sum()  # neighbours' disturbances spread
+
+
+def test_norm_and_finiteness_helpers_keep_numpys_answers():
+    """norm_ok / mag_missing through the fast helpers answer as the plain numpy expressions."""
+    from magshield.method.detector import finite_rows
+
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(400, 6, 3)) * rng.lognormal(sigma=2.0, size=(400, 6, 1))
+    m[rng.random(m.shape) < 0.02] = np.nan
+    m[rng.random(m.shape) < 0.02] = np.inf
+    m[rng.random(m.shape) < 0.02] = 0.0
+    with np.errstate(all="ignore"):
+        n = np.sqrt((m * m).sum(-1))
+    assert np.array_equal(finite_rows(m), np.isfinite(m).all(-1))
+    assert np.array_equal(norm_ok(m, 0.1), np.abs(n - 1.0) < 0.1)
+    assert np.array_equal(mag_missing(m), ~(np.isfinite(m).all(-1) & (n >= MAG_MISSING_NORM)))

@@ -251,3 +251,23 @@ def test_geometry_for_drawing():
             assert g["dipole_moment_Am2"] is None and g["vertices_m"].shape == (2, 3)
         else:
             np.testing.assert_allclose(g["dipole_moment_Am2"], s.dipole_moment_Am2())
+
+
+def test_near_hits_compiled_equals_numpy(monkeypatch):
+    """The compiled clearance test of point-like sources finds exactly the numpy path's hits."""
+    from magshield.sim.random_room import random_room
+
+    found = 0
+    for seed in range(6):
+        fm = random_room(seed).field_model()
+        c = np.array([s.center_W for s in fm.sources])
+        rng = np.random.default_rng(seed)
+        p = c[rng.integers(len(c), size=3000)] + rng.normal(scale=0.05, size=(3000, 3))
+        compiled = fm.near_hits(p)
+        monkeypatch.setenv("MAGSHIELD_SIM_NUMPY", "1")
+        ref = fm.near_hits(p)
+        monkeypatch.delenv("MAGSHIELD_SIM_NUMPY")
+        assert compiled.keys() == ref.keys()
+        assert all(np.array_equal(compiled[i], ref[i]) for i in ref)
+        found += len(ref)
+    assert found > 20

@@ -32,7 +32,8 @@ import numpy as np
 
 from ..readings import Readings
 from ..recording import Recording
-from .detector import mag_missing
+from ..rotations import norm_last
+from .detector import finite_rows, mag_missing
 
 __all__ = ["GapParams", "gap_starts", "run_across_gaps", "with_missing_mag"]
 
@@ -65,7 +66,7 @@ ABSURD_ACC_MPS2, ABSURD_GYR_RADPS, ABSURD_MAG = 1e4, 1e3, 1e3
 def _absurd_to_nan(x: np.ndarray, limit: float) -> np.ndarray:
     x = np.asarray(x, float)
     with np.errstate(invalid="ignore", over="ignore"):
-        bad = ~(np.sqrt((x * x).sum(-1)) <= limit) & np.isfinite(x).all(-1)
+        bad = ~(norm_last(x) <= limit) & finite_rows(x)  # the bits of sqrt((x * x).sum(-1))
     return np.where(bad[..., None], np.nan, x) if bad.any() else x
 
 

@@ -160,6 +160,22 @@ def _unit_quat_source(q):
     return True
 
 
+def _close_pairs_source(p, X, r2, close):
+    """``close[n, m] = |p_n - X_m|^2 <= r2[m]`` for positions p (N, 3) and centres X (M, 3),
+    the squared distance summed as ``FieldModel.near_hits`` does (x, then y, then z)."""
+    N, M = p.shape[0], X.shape[0]
+    for n in range(N):
+        p0, p1, p2 = p[n, 0], p[n, 1], p[n, 2]
+        for m in range(M):
+            a = p0 - X[m, 0]
+            b = p1 - X[m, 1]
+            c = p2 - X[m, 2]
+            d2 = a * a
+            d2 += b * b
+            d2 += c * c
+            close[n, m] = d2 <= r2[m]
+
+
 def _fir_nearest_source(y, w, out):
     """``out[t] = sum_k w[k] y[clip(t + k - r)]`` over rows of ``y`` (N, C), ``w`` (2r+1,):
     a symmetric FIR filter along time with the ends held (scipy.ndimage's mode "nearest")."""
@@ -414,7 +430,7 @@ _TRIED = False
 
 def kernels() -> dict[str, Callable] | None:
     """``{"spline", "rotvec_quat", "continuous_quat", "continuous_rows", "normalize_continuous",
-    "unit_quat", "fir", "diff", "tree"}`` compiled with numba
+    "unit_quat", "close_pairs", "fir", "diff", "tree"}`` compiled with numba
     (built on first use, cached on disk), or None when numba is missing or
     ``MAGSHIELD_SIM_NUMPY=1`` asks for the numpy paths."""
     global _KERNELS, _TRIED
@@ -432,6 +448,7 @@ def kernels() -> dict[str, Callable] | None:
                     "continuous_rows": jit(_continuous_rows_source),
                     "normalize_continuous": jit(_normalize_continuous_source),
                     "unit_quat": jit(_unit_quat_source),
+                    "close_pairs": jit(_close_pairs_source),
                     "fir": jit(_fir_nearest_source),
                     "tree": jit(_tree_source)}
     return _KERNELS

@@ -45,6 +45,7 @@ the offending sources. The simulator uses the last, so a limb through a magnet n
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,6 +56,7 @@ import numpy as np
 from ..constants import MU0
 from ..errors import SceneError
 from ..rotations import exp_so3, matrix_to_quat
+from . import _kernels
 
 #: mu0 / (4 pi), T m / A.
 _K = MU0 / (4.0 * math.pi)
@@ -78,6 +80,15 @@ def euler_xyz_deg_to_matrix(angles_deg: Sequence[float]) -> np.ndarray:
         @ exp_so3(np.array([0.0, ry, 0.0]))
         @ exp_so3(np.array([rx, 0.0, 0.0]))
     )
+
+
+@functools.lru_cache(maxsize=4096)
+def _euler_matrix_cached(angles_deg: tuple[float, ...]) -> np.ndarray:
+    """:func:`euler_xyz_deg_to_matrix` remembered per angle triple (a field evaluation asks each
+    source for its rotation many times); read-only, callers get copies."""
+    R = euler_xyz_deg_to_matrix(angles_deg)
+    R.flags.writeable = False
+    return R
 
 
 # ------------------------------------------------------------------------------------------------
@@ -174,8 +185,9 @@ class Source:
     # --- geometry ---------------------------------------------------------------------------
     @property
     def R_WL(self) -> np.ndarray:
-        """(3, 3) rotation from the source's local frame L to W."""
-        return euler_xyz_deg_to_matrix(getattr(self, "orientation_deg", (0.0, 0.0, 0.0)))
+        """(3, 3) rotation from the source's local frame L to W (a fresh copy each time)."""
+        angles = tuple(float(a) for a in getattr(self, "orientation_deg", (0.0, 0.0, 0.0)))
+        return _euler_matrix_cached(angles).copy()
 
     @property
     def center_W(self) -> np.ndarray:
@@ -500,12 +512,18 @@ class FieldModel:
         if len(self._pt_idx):
             X = self._dip_pos  # the same sources in the same order as _pt_idx
             step = max(1, _BLOCK * 4 // len(X))
+            k = _kernels.kernels()
             for s0 in range(0, len(p), step):
                 q = p[s0 : s0 + step]
-                d2 = (q[:, 0:1] - X[:, 0]) ** 2
-                d2 += (q[:, 1:2] - X[:, 1]) ** 2
-                d2 += (q[:, 2:3] - X[:, 2]) ** 2
-                close = d2 <= self._pt_r2
+                if k is not None:  # compiled: the same sums, no (n, M) temporaries
+                    close = np.empty((len(q), len(X)), dtype=np.bool_)
+                    k["close_pairs"](np.ascontiguousarray(q), np.ascontiguousarray(X),
+                                     np.ascontiguousarray(self._pt_r2, dtype=float), close)
+                else:
+                    d2 = (q[:, 0:1] - X[:, 0]) ** 2
+                    d2 += (q[:, 1:2] - X[:, 1]) ** 2
+                    d2 += (q[:, 2:3] - X[:, 2]) ** 2
+                    close = d2 <= self._pt_r2
                 if close.any():
                     rows, cols = np.nonzero(close)
                     for c in np.unique(cols):
