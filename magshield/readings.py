@@ -18,7 +18,12 @@ params           ()             JSON text: the method's parameters
 
 Optional: ``R_GB`` (T, 6, 3, 3) bone orientation (with the calibration ``R_SB``),
 ``yaw_correction`` (T, 5) rad applied to the leaves, ``weight`` (T,) corrector weight,
-``valid`` (T, 6) bool (False where an input sample was skipped, e.g. NaN).
+``valid`` (T, 6) bool (False where an input sample was skipped, e.g. NaN, or the frame follows
+a timestamp gap), ``heading_known`` (T, 6) bool (False while an IMU has had no magnetometer
+field since its start: its orientation is valid, tilt and heading changes are estimated, but
+its heading is a convention (yaw 0), not an estimate; the evaluation does not score it;
+absent = all True), ``mag_missing`` (T, 6) bool (the magnetometer sample was non-finite or
+zero), ``gap_before_s`` (T,) s (the hole in ``t`` before each frame).
 """
 
 from __future__ import annotations

@@ -280,3 +280,24 @@ def test_gap_bridge_keeps_biases_and_reestimates_the_orientation(monkeypatch):
     assert e.max() < 3.0 and e_naive.max() > 20.0, (e, e_naive)
     with pytest.raises(ESKFInputError, match="gaps"):
         eskf_batch(A, Gy, Mg, tk, gaps=np.array([0]))
+
+
+def test_a_start_without_field_has_no_heading_until_the_first_field(monkeypatch):
+    t, acc, gyr, mag, R = make_streams(T=400, M=2, seed=3)
+    mag = mag.copy()
+    mag[:100, 0] = 0.0  # IMU 0: a dead magnetometer for the first second
+    outs = {}
+    for mode in ("1", "0"):  # Python loop, compiled loop stopped at the first field
+        monkeypatch.setenv("MAGSHIELD_ESKF_NUMPY", mode)
+        outs[mode] = eskf_batch(acc, gyr, mag, t, params={"preset": "body"})
+    np.testing.assert_allclose(outs["1"]["R_GS"], outs["0"]["R_GS"], rtol=0, atol=1e-12)
+    out = outs["0"]
+    known = out["heading_known"]
+    assert not known[:100, 0].any() and known[100:, 0].all() and known[:, 1].all()
+    e = errors_deg(out["R_GS"], R)["heading"]
+    assert e[99, 0] > 5.0 and e[100:, 0].max() < 2.0, (e[99, 0], e[100:, 0].max())
+    # No magnetometer at all: never a heading; a given start orientation is one.
+    assert not eskf_batch(acc, gyr, None, t)["heading_known"].any()
+    f = ESKF(batch_shape=(2,), R_GS0=R[0])
+    assert f.heading_known.all()
+    assert not ESKF(batch_shape=(2,)).heading_known.any()

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from magshield.eval.metrics import evaluate
+from magshield.eval.metrics import evaluate, orientation_errors
 from magshield.method.detector import DetectorParams, detect, mag_missing
 from magshield.method.gaps import gap_starts
 from magshield.method.pipeline import METHODS as METHODS_FN
@@ -107,3 +107,32 @@ def test_detect_treats_missing_as_no_evidence():
     assert mag_missing(mag).tolist() == [False, True, False, False, False, False]
     f = detect(mag, p, DetectorParams(k=3))
     assert f.tolist() == [True, False, True, True, True, True]
+
+
+def test_a_magnetometer_dead_from_the_start_has_no_heading(rec):
+    """No field since the start: the heading is a convention (yaw 0), not an estimate. It is
+    marked unknown (not scored) until the first field, which then sets it."""
+    T = rec.num_frames
+    dead = rec.take(np.arange(T))
+    dead.mag_S = np.array(dead.mag_S, copy=True)
+    dead.mag_S[:, 1] = 0.0  # rarm: never a field
+    dead.mag_S[:500, 4] = 0.0  # head: no field for the first 5 s, then a good one
+    for method in ("baseline", "detector", "gyro-only", "vqf", "madgwick"):
+        rd = run_method(dead, method)
+        known = rd.extras["heading_known"]
+        assert known.shape == (T, 6)
+        assert not known[:, 1].any(), method
+        assert known[:, [0, 2, 3, 5]].all(), method
+        ev = evaluate(dead, rd, {"warmup_s": 2.0})
+        rarm = ev["per_imu"]["rarm"]
+        assert np.isnan(rarm["heading_rmse_deg"]) and np.isnan(rarm["total_rmse_deg"])
+        assert np.isfinite(rarm["inclination_rmse_deg"])  # its tilt is still scored
+        assert rarm["heading_unknown_fraction"] == 1.0
+        assert rd.extras["valid"][200:, 1].all()  # still a valid (tilt) estimate
+        e_head = np.degrees(orientation_errors(dead, rd)["heading"][:, 4])
+        if method == "gyro-only":  # refuses the magnetometer after 1 s: never referenced
+            assert not known[:, 4].any()
+            continue
+        assert not known[:500, 4].any() and known[500:, 4].all(), method
+        # The first field sets the heading (before it, the yaw was a convention).
+        assert e_head[550:].max() < 10.0, (method, e_head[550:].max())

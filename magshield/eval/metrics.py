@@ -8,7 +8,11 @@ R_WG_from_earth_field(rec.earth_field_W)``, so the estimate compared with the tr
 :func:`magshield.rotations.error_angles`: heading (about gravity), inclination and total angle.
 
 What :func:`evaluate` returns (degrees and seconds; a NaN means "no frame to measure", e.g. the
-disturbed-time RMSE of a clean scene):
+disturbed-time RMSE of a clean scene). Frames scored: after ``warmup_s`` and ``valid``; every
+score that involves the heading (heading, total, bone, leaf-minus-root, recovery) also needs
+the readings' ``heading_known`` (an IMU with no magnetometer field since its start has a yaw
+that is a convention, not an estimate); ``heading_unknown_fraction`` reports the valid frames
+left out for that (per IMU and overall):
 
 * per IMU and overall (all IMUs pooled): heading / inclination / total error, RMSE and max, over all
   frames and split into disturbed / undisturbed frames by the truth's ``true_disturbed``;
@@ -283,8 +287,17 @@ def evaluate(rec: Recording, readings: Readings,
     scored_t = t >= t[0] + p.warmup_s - 1e-12
     valid = np.asarray(readings.extras.get("valid", np.ones((T, NUM_IMUS), bool)), dtype=bool)
     mask = scored_t[:, None] & valid  # (T, 6)
+    # A heading that is not referenced to any field (an IMU without a magnetometer field
+    # since its start) is no estimate: heading scores leave those frames out.
+    known = np.asarray(readings.extras.get("heading_known", np.ones((T, NUM_IMUS), bool)),
+                       dtype=bool)
+    if known.shape != mask.shape:
+        raise MetricsError(f"readings of method {readings.method!r}: extras key "
+                           f"'heading_known' has shape {known.shape}, expected {mask.shape}")
+    hmask = mask & known
     dist = true_disturbed(rec)
     masks = {"": mask, "_dist": mask & dist, "_undist": mask & ~dist}
+    hmasks = {"": hmask, "_dist": hmask & dist, "_undist": hmask & ~dist}
 
     overall: dict[str, float] = {}
     per_imu: dict[str, dict[str, float]] = {n: {} for n in IMU_NAMES}
@@ -296,16 +309,19 @@ def evaluate(rec: Recording, readings: Readings,
 
     for comp in COMPONENTS:
         x = np.degrees(err[comp])
-        for suffix, m in masks.items():
+        cm = masks if comp == "inclination" else hmasks  # heading and total need a heading
+        for suffix, m in cm.items():
             put(f"{comp}_rmse{suffix}_deg", _rmse(x, m, 0), _rmse(x, m, None))
             put(f"{comp}_max{suffix}_deg", _max(x, m, 0), _max(x, m, None))
-        put(f"{comp}_mean_deg", _mean(x, mask, 0), _mean(x, mask, None))
+        put(f"{comp}_mean_deg", _mean(x, cm[""], 0), _mean(x, cm[""], None))
+    unknown = (mask & ~known).astype(float)
+    put("heading_unknown_fraction", _mean(unknown, mask, 0), _mean(unknown, mask, None))
 
     # Leaf-minus-root relative heading error (the quantity the yaw corrector learns).
     yaw = err["yaw"]
     leaves = list(LEAF_INDICES)
     rel = np.degrees(np.abs(wrap_angle(yaw[:, leaves] - yaw[:, [ROOT_INDEX]])))  # (T, 5)
-    rel_mask = mask[:, leaves] & mask[:, [ROOT_INDEX]]
+    rel_mask = hmask[:, leaves] & hmask[:, [ROOT_INDEX]]
     rel_per = _mean(rel, rel_mask, 0)
     overall["leaf_root_yaw_mae_deg"] = float(np.nanmean(rel_per)) if np.any(
         np.isfinite(rel_per)) else float("nan")
@@ -320,9 +336,9 @@ def evaluate(rec: Recording, readings: Readings,
         R_WB_true = np.asarray(rec.truth["true_joint_R_W"], dtype=float)[:, list(IMU_JOINTS)]
         be = error_angles_matrix(R_WB_est, R_WB_true)
         bt, bh = np.degrees(be["total"]), np.degrees(be["heading"])
-        put("bone_total_mean_deg", _mean(bt, mask, 0), _mean(bt, mask, None))
-        put("bone_total_rmse_deg", _rmse(bt, mask, 0), _rmse(bt, mask, None))
-        put("bone_heading_mean_deg", _mean(bh, mask, 0), _mean(bh, mask, None))
+        put("bone_total_mean_deg", _mean(bt, hmask, 0), _mean(bt, hmask, None))
+        put("bone_total_rmse_deg", _rmse(bt, hmask, 0), _rmse(bt, hmask, None))
+        put("bone_heading_mean_deg", _mean(bh, hmask, 0), _mean(bh, hmask, None))
 
     # Detector quality: flagged = the magnetometer was NOT allowed to correct.
     flag = decision_flags(readings)
@@ -342,8 +358,10 @@ def evaluate(rec: Recording, readings: Readings,
         for k in ("precision", "recall", "f1"):
             per_imu[n][f"detector_{k}"] = s[k]
         lat, missed = detection_latency(t, flag[:, i], dist[:, i]) if decides else ([], np.nan)
-        rt, nr = recovery_times(t, heading_deg[:, i], dist[:, i],
-                                p.recovery_threshold_deg, p.recovery_hold_s)
+        # An unknown heading has not recovered; an IMU never given a heading has no recovery.
+        rt, nr = recovery_times(t, np.where(known[:, i], heading_deg[:, i], np.inf),
+                                dist[:, i], p.recovery_threshold_deg,
+                                p.recovery_hold_s) if known[:, i].any() else ([], 0)
         n_ep = len(episodes(dist[:, i])[0])
         per_imu[n]["episodes"] = float(n_ep)
         per_imu[n]["detector_latency_s"] = float(np.mean(lat)) if lat else float("nan")

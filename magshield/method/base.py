@@ -227,6 +227,7 @@ class VQFBase:
                     f"R_GS0 has shape {R0.shape}, expected {(*self.batch_shape, 3, 3)}")
             self._R0 = R0.reshape(self.n, 3, 3).copy()
             self._R = self._R0.copy()
+        self._heading_ref = np.full(self.n, R_GS0 is not None)
         self._held: tuple | None = None
         self._filters: list | None = None
         self._mag_count = np.zeros(self.n, np.int64)  # magnetometer samples handed to VQF
@@ -316,6 +317,8 @@ class VQFBase:
             # orientation of the sample (or R_GS0). Batch and stream do the same.
             self._held = (a.copy(), g.copy(), None if m is None else m.copy(), allowed.copy())
             self._R = self._frame0(a, m)
+            if m is not None:  # TRIAD took its heading from the field
+                self._heading_ref |= _has_field(m)
             self.last_valid = np.isfinite(a).all(1) & np.isfinite(g).all(1)
             self.last_mag_used = np.zeros(self.n, bool)
             self.frames += 1
@@ -353,6 +356,8 @@ class VQFBase:
             fin_a = np.isfinite(a).all(1)
             fin_g = np.isfinite(g).all(1)
             clean = fin_a & fin_g
+        if m is not None:
+            self._heading_ref |= give & _has_field(m)
         rej = self.params.mag_rejection
         stand_in = rej and self.params.refused == "disturbed" and m is not None
         fast = all_fin and reps == 1
@@ -404,6 +409,12 @@ class VQFBase:
         return self._R.reshape(*self.batch_shape, 3, 3)
 
     @property
+    def heading_known(self) -> np.ndarray:
+        """(*batch_shape,) bool: VQF has had a field sample (or R_GS0 was given); before that
+        its heading is an arbitrary start, not an estimate."""
+        return self._heading_ref.reshape(self.batch_shape).copy()
+
+    @property
     def b_gyr(self) -> np.ndarray:
         """VQF's gyro-bias estimate after the last frame, rad/s in S (*batch_shape, 3)."""
         return self._bg.reshape(*self.batch_shape, 3).copy()
@@ -412,6 +423,12 @@ class VQFBase:
     def b_acc(self) -> np.ndarray:
         """Zeros: VQF estimates no accelerometer bias."""
         return np.zeros((*self.batch_shape, 3))
+
+
+def _has_field(m: np.ndarray) -> np.ndarray:
+    """(N,) bool: the (N, 3) magnetometer samples are a field (finite, not ~zero)."""
+    with np.errstate(invalid="ignore"):
+        return (m * m).sum(-1) >= 1e-12
 
 
 def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None,
@@ -430,7 +447,8 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
     grow, so its state is held across the hole (the frame after it is one ``Ts`` step, not the
     hole's length of repeats of one gyro sample).
     Returns ``R_GS`` (..., T, M, 3, 3), ``b_acc``, ``b_gyr`` (..., T, M, 3), ``mag_used``,
-    ``valid``, ``mag_allowed`` (the permission each frame ran with) (..., T, M) bool.
+    ``valid``, ``mag_allowed`` (the permission each frame ran with), ``heading_known`` (VQF has
+    had a field: :attr:`VQFBase.heading_known`) (..., T, M) bool.
     """
     if isinstance(mag_allowed, FlagsHook):
         hook = mag_allowed
@@ -463,6 +481,7 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
     out_mu = np.empty((T, N), bool)
     out_v = np.empty((T, N), bool)
     out_al = np.ones((T, N), bool) if gate is None else gate.copy()
+    out_hk = np.zeros((T, N), bool)
     uniform = Ts is not None and T > 1 and bool(np.all(np.abs(np.diff(t) / Ts - 1.0) < 0.5))
     stand_in = filt.params.mag_rejection and filt.params.refused == "disturbed"
     fast = (not callable(mag_allowed) and uniform and filt._filters is not None
@@ -483,6 +502,10 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
                 count = np.cumsum(give) + filt._mag_count[i]
                 used &= ~np.asarray(res["magDistDetected"], bool).reshape(T) | filt._forced(count)
                 filt._mag_count[i] = count[-1]
+            if Mg is not None:
+                out_hk[:, i] = np.logical_or.accumulate(give & _has_field(Mg[:, i]))
+                out_hk[:, i] |= _has_field(Mg[0, i][None])[0]
+            out_hk[:, i] |= filt._heading_ref[i]
             out_R[:, i] = vqf_quat_to_R_GS(np.ascontiguousarray(res["quat9D"], dtype=float))
             out_bg[:, i] = np.asarray(res["bias"]).reshape(T, 3)
             out_mu[:, i] = used
@@ -496,6 +519,7 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
         filt.last_valid, filt.last_mag_used = out_v[-1].copy(), out_mu[-1].copy()
         filt.frames = T
         filt.t_last = float(t[-1])
+        filt._heading_ref = out_hk[-1].copy()
     else:
         gap_set = set() if gaps is None else {int(k) for k in np.asarray(gaps).reshape(-1)}
         for k in range(T):
@@ -513,13 +537,14 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
             out_bg[k] = filt.b_gyr.reshape(N, 3)
             out_mu[k] = filt.last_mag_used
             out_v[k] = filt.last_valid
+            out_hk[k] = filt._heading_ref
 
     def back(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         return np.moveaxis(x.reshape(T, *bshape, *tail), 0, len(lead))
 
     return {"R_GS": back(out_R, (3, 3)), "b_acc": np.zeros((*lead, T, M, 3)),
             "b_gyr": back(out_bg, (3,)), "mag_used": back(out_mu, ()), "valid": back(out_v, ()),
-            "mag_allowed": back(out_al, ())}
+            "mag_allowed": back(out_al, ()), "heading_known": back(out_hk, ())}
 
 
 # ---- any base -----------------------------------------------------------------------------------

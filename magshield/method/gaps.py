@@ -19,7 +19,10 @@ missing data, not a disturbance: it is handed to the methods as the zero vector 
 norm gate, VQF and Madgwick skip, while the gyroscope and accelerometer of that sample are still
 used), never counts as used (``mag_used`` False), and is reported in ``extras["mag_missing"]``
 (T, 6). The pose-aware detector treats it as no evidence about the neighbours
-(:func:`magshield.method.detector.mag_missing`).
+(:func:`magshield.method.detector.mag_missing`). An IMU with no field from the start has no
+heading reference: ``extras["heading_known"]`` (T, 6) is False for it until its first field
+(the fusion bases say so themselves; other methods get the rule "the magnetometer has given a
+field"), and the evaluation leaves those frames out of every heading score.
 """
 
 from __future__ import annotations
@@ -166,6 +169,10 @@ def run_across_gaps(run: Callable[..., Readings], rec: Recording, *, pose_source
     extras["valid"] = valid
     extras["gap_before_s"] = gap_s
     extras["mag_missing"] = missing
+    if "heading_known" not in extras or np.shape(extras["heading_known"]) != missing.shape:
+        # A method that does not say: its heading is referenced once the magnetometer has
+        # given a field (VQF's first samples get full gain; Madgwick converges from there).
+        extras["heading_known"] = np.logical_or.accumulate(~missing, axis=0)
     mag_used = np.asarray(out.mag_used, bool) & ~missing
     pars = {**out.params, "timestamp_gaps": int(starts.size),
             "mag_missing_samples": int(missing.sum())}

@@ -22,6 +22,8 @@ the horizontal magnetic field), so comparisons are like for like.
   that frame (checked by the static test in tests/test_peers.py: gravity points down in G). We
   start it from our TRIAD orientation (``ahrs`` itself would start from an NED e-compass).
   ``mag_used`` is all True (no rejection, so no decision: ``params["mag_decision"] = False``).
+  An IMU without a field at its start (dead magnetometer) starts at yaw 0 and gets its heading
+  set at its first field sample (``extras["heading_known"]`` False before).
   Pure Python per sample: slow on long recordings.
 
 Non-finite samples: fed as zeros (VQF and Madgwick then skip the update) and flagged ``valid``
@@ -39,7 +41,7 @@ from ..constants import GRAVITY_W, NUM_IMUS
 from ..errors import ParamsError, RecordingError
 from ..readings import Readings
 from ..recording import Recording
-from ..rotations import matrix_to_quat, quat_to_matrix
+from ..rotations import matrix_to_quat, quat_to_matrix, rot_z
 from .base import R_GE_VQF
 from .eskf import triad_R_GS
 
@@ -148,16 +150,28 @@ def madgwick_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: 
     dts = np.diff(t, prepend=t[0] - float(np.median(np.diff(t))))
     filt = Madgwick(gain=gain, frequency=1.0 / float(np.median(np.diff(t))))
     Q = np.empty((T, M, 4))
+    field = fin & ((mag * mag).sum(-1) >= 1e-12)
+    known = np.zeros((T, M), bool)
     for i in range(M):
         first = int(np.argmax(fin[:, i])) if fin[:, i].any() else T
+        # No field at the start (a dead magnetometer): yaw 0 by convention, and at the first
+        # field sample the heading is set from it, as the start would have (Madgwick's own
+        # gain would take minutes to turn a wrong heading round).
+        first_field = int(np.argmax(field[:, i])) if field[:, i].any() else T
         R0, ok = triad_R_GS(acc[first:first + 1, i], mag[first:first + 1, i])
         q = matrix_to_quat(R0[0]) if ok[0] else np.array([1.0, 0.0, 0.0, 0.0])
         Q[:first + 1, i] = q
+        known[first_field:, i] = True
         for k in range(first + 1, T):
             if fin[k, i]:
                 q = filt.updateMARG(q, gyr[k, i], acc[k, i], mag[k, i], dt=float(dts[k]))
+                if k == first_field:
+                    R = quat_to_matrix(q)
+                    n_G = R @ mag[k, i]
+                    q = matrix_to_quat(rot_z(-np.arctan2(n_G[1], n_G[0])) @ R)
             Q[k, i] = q
-    return {"R_GS": quat_to_matrix(Q), "mag_used": fin.copy(), "valid": fin}
+    return {"R_GS": quat_to_matrix(Q), "mag_used": fin.copy(), "valid": fin,
+            "heading_known": known}
 
 
 def _to_readings(rec: Recording, out: dict[str, np.ndarray], method: str,
@@ -169,7 +183,9 @@ def _to_readings(rec: Recording, out: dict[str, np.ndarray], method: str,
     R_SB = np.broadcast_to(np.eye(3), (NUM_IMUS, 3, 3)) if R_SB is None else np.asarray(R_SB)
     return Readings(t=rec.t.copy(), R_GS=R, acc_G=acc_G, gyr_G=gyr_G, mag_used=out["mag_used"],
                     method=method, params={**dict(params or {}), "mag_decision": False},
-                    extras={"R_GB": R @ R_SB, "valid": out["valid"]})
+                    extras={"R_GB": R @ R_SB, "valid": out["valid"],
+                            **({"heading_known": out["heading_known"]}
+                               if "heading_known" in out else {})})
 
 
 def run_vqf(rec: Recording, params: Mapping[str, Any] | None = None) -> Readings:

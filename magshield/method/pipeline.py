@@ -33,7 +33,16 @@ Readings (G: z up, x along the horizontal field the filter believes in): ``R_GS`
 R_GS @ R_SB`` (calibration ``calib_R_SB``, identity if absent), free acceleration
 ``acc_G = R_GS (a_S - b_acc) + g_W`` (gravity removed, g_W = (0, 0, -9.81)), ``gyr_G = R_GS
 (w_S - b_gyr)``, ``mag_used``, and extras ``valid``, ``mag_ok`` (own norm test),
-``detector_flag`` (the detector's decision), ``b_acc``, ``b_gyr``.
+``detector_flag`` (the detector's decision), ``b_acc``, ``b_gyr``, ``heading_known`` (below).
+
+``heading_known`` (T, 6): the IMU's heading is referenced to a magnetometer field. An IMU whose
+magnetometer gives no field from the start (none, dead, all zeros) starts at yaw 0 by
+convention: its orientation is ``valid`` (tilt, and heading changes through the gyro, are
+estimated) but its heading is not an estimate, so ``heading_known`` is False until the first
+field sample the detector allows, which sets the yaw as a start with a field would. Every
+method's Readings carry it (:func:`magshield.method.gaps.run_across_gaps` gives the peers the
+rule "the magnetometer has given a field"); the evaluation scores heading only where it is
+True and reports the rest as ``heading_unknown_fraction``.
 
 The method side never reads a ``true_`` key: the oracle pose source gets the true positions only
 when the caller passes ``pose_source=("truth", p_W)`` explicitly.
@@ -237,6 +246,12 @@ class FusionStream:
     def valid(self) -> np.ndarray:
         return self.filter.last_valid.reshape(*self.batch, NUM_IMUS)
 
+    @property
+    def heading_known(self) -> np.ndarray:
+        """(*batch, 6) bool: each IMU's heading is referenced to a field (False while an IMU
+        that started without a magnetometer field runs on gyro and gravity alone)."""
+        return np.asarray(self.filter.heading_known).reshape(*self.batch, NUM_IMUS)
+
 
 def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.ndarray, *,
                 base_params: BaseParams | None = None,
@@ -252,8 +267,8 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
     name of the same argument). mag_until_s: refuse the magnetometer from ``t[0] +
     mag_until_s`` on (``gyro-only``). Returns ``R_GS``, ``R_GB`` (..., T, 6, 3, 3), ``acc_G``,
     ``gyr_G``, ``b_acc``, ``b_gyr`` (..., T, 6, 3), ``mag_used``, ``valid``, ``mag_ok``,
-    ``detector_flag`` (..., T, 6) bool. Same numbers as stepping a :class:`FusionStream` (same
-    detector and step code). gaps: (K,) frames after holes in ``t``
+    ``detector_flag``, ``heading_known`` (..., T, 6) bool. Same numbers as stepping a
+    :class:`FusionStream` (same detector and step code). gaps: (K,) frames after holes in ``t``
     (:func:`magshield.method.gaps.gap_starts`): the base carries its state across each
     (:func:`magshield.method.eskf.bridge_gap`; the VQF base holds it).
     """
@@ -322,7 +337,8 @@ def fuse(rec: Recording, *, k: int = 3, params: Mapping[str, Any] | None = None,
     info: dict[str, Any] = {"base": kind, kind: base.to_dict(), "detector": det_params.to_dict(),
                             "pose_source": "none" if pose is None else pose.name}
     extras = {"R_GB": out["R_GB"], "valid": out["valid"], "mag_ok": out["mag_ok"],
-              "detector_flag": out["detector_flag"], "b_acc": out["b_acc"], "b_gyr": out["b_gyr"]}
+              "detector_flag": out["detector_flag"], "b_acc": out["b_acc"], "b_gyr": out["b_gyr"],
+              "heading_known": out["heading_known"]}
     if mag_until_s is not None:
         # gyro-only: no magnetometer-use decision after the start (none is scored).
         info.update(mag_until_s=float(mag_until_s), mag_decision=False)

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import kernels
 from .params import ESKFInputError, ESKFParams, pack
-from .reference import ESKFState, _exp, core_numpy, init_where, triad_R_GS
+from .reference import ESKFState, _exp, align_heading, core_numpy, init_where, triad_R_GS
 
 __all__ = ["ESKF", "FlagsHook", "eskf_step", "eskf_batch", "check_stream", "kernel_available",
            "bridge_gap"]
@@ -39,10 +39,11 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     Returns ``valid`` (N,) (finite sample and initialised) and ``mag_used`` (N,) bools.
     """
     total = acc_S + gyr_S if mag_S is None else acc_S + gyr_S + mag_S  # NaN/inf propagate
-    if st.all_initialised and np.isfinite(total).all():
+    if st.all_initialised and np.isfinite(total).all() and (st.all_heading_ref or mag_S is None):
         ones = np.ones(acc_S.shape[0], bool)
         return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, None, mag_allowed,
                           np.ones((acc_S.shape[0], 3), bool), ones)
+    mag_raw = mag_S
     fin_a = np.isfinite(acc_S).all(1)
     fin_g = np.isfinite(gyr_S).all(1)
     fin_m = np.isfinite(mag_S).all(1) if mag_S is not None else np.ones_like(fin_a)
@@ -59,7 +60,11 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
                                 None if mag_S is None else np.where(todo[:, None], mag_S, 0.0))
             new = np.flatnonzero(todo & ok)
             if new.size:
-                init_where(st, params, new, R0[new])
+                # A start without a field (no magnetometer, or a zero / dead one) has yaw 0 by
+                # convention: no heading reference until the first field (align_heading).
+                field = (np.zeros(new.size, bool) if mag_S is None
+                         else np.linalg.norm(mag_S[new], axis=-1) >= 1e-6)
+                init_where(st, params, new, R0[new], heading_ref=field)
         # Zero the unusable samples so no NaN reaches the state; gates then reject them.
         acc_S = np.where(use_a[:, None], acc_S, 0.0)
         gyr_S = np.where(live[:, None], gyr_S, 0.0)
@@ -71,8 +76,13 @@ def eskf_step(st: ESKFState, params: ESKFParams, acc_S: np.ndarray, gyr_S: np.nd
     finite = fin_a & fin_g & fin_m
     st.all_initialised = bool(st.initialised.all())
     use = np.stack([use_a, live, use_mag & (mag_S is not None)], axis=1)
-    return _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, dt_n, mag_allowed, use,
-                      finite & st.initialised)
+    out = _eskf_core(st, params, acc_S, gyr_S, mag_S, dt, dt_n, mag_allowed, use,
+                     finite & st.initialised)
+    if mag_raw is not None and not st.all_heading_ref:
+        allowed = (np.ones(acc_S.shape[0], bool) if mag_allowed is None
+                   else np.asarray(mag_allowed, bool))
+        align_heading(st, params, mag_raw, allowed & was_init)
+    return out
 
 
 def bridge_gap(st: ESKFState, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None,
@@ -304,6 +314,12 @@ class ESKF:
         return self.state.R_GS.reshape(*self.batch_shape, 3, 3)
 
     @property
+    def heading_known(self) -> np.ndarray:
+        """(*batch_shape,) bool: the heading is referenced to a field (or R_GS0 was given);
+        False from a start without a field until the first allowed field sample."""
+        return self.state.heading_ref.reshape(self.batch_shape).copy()
+
+    @property
     def b_acc(self) -> np.ndarray:
         return self.state.b_acc.reshape(*self.batch_shape, 3)
 
@@ -382,8 +398,10 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     everywhere), a callable ``f(frame_index, eskf) -> (..., M) bool`` called before each frame
     (Python loop only), or a :class:`FlagsHook` (a rule the compiled loop runs too).
     Returns dict of arrays, time axis at -3/-2 like the inputs: ``R_GS`` (..., T, M, 3, 3),
-    ``b_acc``/``b_gyr`` (..., T, M, 3), ``mag_used``/``valid``/``mag_allowed`` (..., T, M) bool
-    (``mag_allowed``: the permission each frame ran with).
+    ``b_acc``/``b_gyr`` (..., T, M, 3), ``mag_used``/``valid``/``mag_allowed``/``heading_known``
+    (..., T, M) bool (``mag_allowed``: the permission each frame ran with; ``heading_known``:
+    the heading is referenced to a field, False from a start without one until the first
+    allowed field sample, which sets the yaw like a start with a field would).
     gaps: (K,) indices of the frames that follow a hole in ``t``
     (:func:`magshield.method.gaps.gap_starts`), or None: at each, the state is carried across
     the hole (:func:`bridge_gap` on the next ``gap_window_s`` of samples: batch runs look that
@@ -424,6 +442,7 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
     out_mu = np.empty((T, N), bool)
     out_v = np.empty((T, N), bool)
     out_fl = np.ones((T, N), bool)
+    out_hk = np.zeros((T, N), bool)
     gap_at: set[int] = set()
     if gaps is not None and T > 1:
         g_idx = np.unique(np.asarray(gaps, dtype=np.intp).reshape(-1))
@@ -466,6 +485,7 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
             out_bg[k] = st.b_gyr
             out_mu[k] = filt.last_mag_used
             out_v[k] = filt.last_valid
+            out_hk[k] = st.heading_ref
             if allowed is not None:
                 out_fl[k] = np.asarray(allowed, bool).reshape(N)
 
@@ -485,9 +505,22 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
         prm = pack(filt.params)
         Mz = np.zeros((1, N, 3))
         # Frames a..b-1 in the compiled loop (it runs frames 1.. of the slices from a - 1);
-        # each gap frame between those runs in Python, after bridging the hole.
+        # in Python between those: each gap frame (after bridging the hole) and, for an IMU that
+        # started without a field, each frame with a field until its heading is referenced.
+        field = None if Mg is None else (Mg * Mg).sum(-1) >= 1e-12  # (T, N)
+        gap_list = sorted(gap_at)
+
+        def next_event(after: int) -> int:
+            nxt = next((g for g in gap_list if g > after), T)
+            if field is not None and not st.all_heading_ref:
+                has = np.flatnonzero(field[after + 1:nxt, ~st.heading_ref].any(1))
+                if has.size:
+                    nxt = after + 1 + int(has[0])
+            return nxt
+
         start = 1
-        for stop in [*sorted(gap_at), T]:
+        while start < T:
+            stop = next_event(start - 1)
             if stop > start:
                 s_ = slice(start - 1, stop)
                 st.frames = K.loop(
@@ -496,7 +529,9 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
                     fl[s_] if fl.shape[0] == T else fl, fdata, idata, out_R[s_], out_ba[s_],
                     out_bg[s_], out_mu[s_], out_fl[s_], st.frames)
                 st.R_GS = out_R[stop - 1].copy()
+                st.t_last = float(t[stop - 1])
                 out_v[start:stop] = True
+                out_hk[start:stop] = st.heading_ref
             if stop < T:
                 python_frames(range(stop, stop + 1))
             start = stop + 1
@@ -511,4 +546,4 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
 
     return {"R_GS": back(out_R, (3, 3)), "b_acc": back(out_ba, (3,)), "b_gyr": back(out_bg, (3,)),
             "mag_used": back(out_mu, ()), "valid": back(out_v, ()),
-            "mag_allowed": back(out_fl, ())}
+            "mag_allowed": back(out_fl, ()), "heading_known": back(out_hk, ())}

@@ -16,7 +16,8 @@ import numpy as np
 from ...rotations import quat_to_R_scaled
 from .params import ESKFParams
 
-__all__ = ["ESKFState", "triad_R_GS", "core_numpy", "initial_P", "init_where", "window_scores",
+__all__ = ["ESKFState", "triad_R_GS", "core_numpy", "initial_P", "init_where", "align_heading",
+           "window_scores",
            "quat_to_R_scaled"]
 
 # ---- closed-form helpers on (N, 3) / (N, 3, 3) stacks ------------------------------------------
@@ -140,6 +141,9 @@ class ESKFState:
     mem (N, 3, W + 1): the windowed scores' memory per sensor (acc, gyr, mag): the last W
     normalised deviations (a ring) and, in the last slot, how many were pushed;
     t_last: time of the previous frame, s (None before the first frame).
+    heading_ref: (N,) bool, the heading is referenced to a magnetometer field (or to a given
+    ``R_GS0``); False while an IMU runs on gyro and gravity alone from a start without a field
+    (its yaw is then an arbitrary 0, not an estimate).
     """
 
     R_GS: np.ndarray
@@ -151,6 +155,12 @@ class ESKFState:
     t_last: float | None = None
     frames: int = 0
     all_initialised: bool = False
+    heading_ref: np.ndarray | None = None
+    all_heading_ref: bool = False
+
+    def __post_init__(self) -> None:
+        if self.heading_ref is None:
+            self.heading_ref = np.zeros(self.initialised.shape[0], bool)
 
     @classmethod
     def empty(cls, n: int, window: int = 6) -> ESKFState:
@@ -163,7 +173,7 @@ class ESKFState:
     def copy(self) -> ESKFState:
         return ESKFState(self.R_GS.copy(), self.b_acc.copy(), self.b_gyr.copy(), self.P.copy(),
                          self.initialised.copy(), self.mem.copy(), self.t_last, self.frames,
-                         self.all_initialised)
+                         self.all_initialised, self.heading_ref.copy(), self.all_heading_ref)
 
 
 def initial_P(params: ESKFParams, n: int) -> np.ndarray:
@@ -173,8 +183,12 @@ def initial_P(params: ESKFParams, n: int) -> np.ndarray:
     return np.broadcast_to(np.diag(d), (n, 9, 9)).copy()
 
 
-def init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.ndarray) -> None:
-    """(Re)start IMUs ``idx`` at orientations R_GS (len(idx), 3, 3): zero biases and memory."""
+def init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.ndarray,
+               heading_ref: np.ndarray | bool = True) -> None:
+    """(Re)start IMUs ``idx`` at orientations R_GS (len(idx), 3, 3): zero biases and memory.
+
+    heading_ref: (len(idx),) or one bool, whether R_GS's heading comes from a field (or is
+    given); False: yaw 0 by convention, aligned at the first field (:func:`align_heading`)."""
     st.R_GS[idx] = R_GS
     st.b_acc[idx] = 0.0
     st.b_gyr[idx] = 0.0
@@ -182,6 +196,36 @@ def init_where(st: ESKFState, params: ESKFParams, idx: np.ndarray, R_GS: np.ndar
     st.mem[idx] = 0.0
     st.initialised[idx] = True
     st.all_initialised = bool(st.initialised.all())
+    st.heading_ref[idx] = heading_ref
+    st.all_heading_ref = bool(st.heading_ref.all())
+
+
+def align_heading(st: ESKFState, params: ESKFParams, mag_S: np.ndarray,
+                  allowed: np.ndarray) -> None:
+    """Give a heading to the IMUs that started without a field, at their first field sample.
+
+    For each initialised IMU with ``heading_ref`` False whose ``mag_S`` (N, 3) sample is a field
+    (finite, non-zero horizontal part) and ``allowed`` (N,): the yaw is turned so that the
+    field's horizontal part lies along G's x (what TRIAD does at a start with a field), the yaw
+    variance reset to ``init_yaw_std^2`` (its correlations cleared) and ``heading_ref`` set.
+    Roll, pitch and the biases are untouched.
+    """
+    todo = st.initialised & ~st.heading_ref & allowed & np.isfinite(mag_S).all(1)
+    if not todo.any():
+        return
+    idx = np.flatnonzero(todo)
+    n_G = (st.R_GS[idx] @ mag_S[idx][:, :, None])[:, :, 0]
+    ok = n_G[:, 0] ** 2 + n_G[:, 1] ** 2 > 1e-6
+    idx, n_G = idx[ok], n_G[ok]
+    if idx.size == 0:
+        return
+    psi = np.arctan2(n_G[:, 1], n_G[:, 0])
+    st.R_GS[idx] = _rot_z_stack(-psi) @ st.R_GS[idx]
+    st.P[idx, 2, :] = 0.0
+    st.P[idx, :, 2] = 0.0
+    st.P[idx, 2, 2] = params.init_yaw_std**2
+    st.heading_ref[idx] = True
+    st.all_heading_ref = bool(st.heading_ref.all())
 
 
 _YAW_ONLY = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
