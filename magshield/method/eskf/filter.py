@@ -274,14 +274,15 @@ class ESKF:
         t: timestamp, s; mag_allowed: (N,) bool C-contiguous. Runs exactly what :meth:`step`
         runs for such a frame (the compiled kernel, the same symmetrisation) and returns the
         new R_GS (N, 3, 3), or None, having changed nothing, where :meth:`step` must run
-        instead: no compiled kernel, an IMU not initialised yet, no previous frame, or a
+        instead: no compiled kernel, an IMU not initialised yet or without a heading reference
+        (:func:`.reference.align_heading` runs in :meth:`step`), no previous frame, or a
         timestamp that is not finite and after the previous one (:meth:`step` raises there).
         The parameters are packed and the kernel looked up on the first call (a new
         ``params`` object is noticed).
         """
         st = self.state
-        if not st.all_initialised or st.t_last is None or not (t > st.t_last
-                                                              and math.isfinite(t)):
+        if (not st.all_initialised or not st.all_heading_ref or st.t_last is None
+                or not (t > st.t_last and math.isfinite(t))):
             return None
         if getattr(self, "_packed_for", None) is not self.params:
             k = kernels.get()
