@@ -4,8 +4,10 @@ one core, beside the batch path, with where the time goes.
 On one simulated recording (walk_turns in the office, consumer sensors) with the shipped
 corrector, all in the same process, pinned to one CPU:
 
-* ``MagShieldStream.step`` (the compiled fast path) and ``step_general`` (the same state
-  through the Python layers: FusionStream, ESKF.step, StreamingCorrector.step), frames/s;
+* ``MagShieldStream.step`` (the compiled fast path), ``step_general`` (the same state through
+  the Python layers: FusionStream, ESKF.step, StreamingCorrector.step, with the compiled LSTM)
+  and the numpy reference (``MAGSHIELD_NUMPY=1``: numpy LSTM and features through the Python
+  layers, the streaming path as it was before the compiled one), frames/s;
 * the batch path ``run_method(rec, "magshield")`` (compiled ESKF time loop, torch LSTM over
   the whole sequence), frames/s;
 * the split of one fast frame: detector flags, ESKF step (6 IMUs), readings + features,
@@ -50,10 +52,18 @@ def _make(rec, weights: str = "float32"):
                            calib_p_B=rec.extras["calib_p_B"])
 
 
-def _fps2(rec, frames: int, general: bool = False, weights: str = "float32"
-          ) -> tuple[float, float]:
+def _fps2(rec, frames: int, general: bool = False, weights: str = "float32",
+          numpy_reference: bool = False) -> tuple[float, float]:
     """(frames per CPU second, frames per wall second) of one streaming run."""
-    s = _make(rec, weights)
+    if numpy_reference:
+        os.environ["MAGSHIELD_NUMPY"] = "1"  # read when the stream is built
+        try:
+            s = _make(rec, weights)
+        finally:
+            del os.environ["MAGSHIELD_NUMPY"]
+        assert s._fast is None
+    else:
+        s = _make(rec, weights)
     step = s.step_general if general else s.step
     warm = 50
     for k in range(warm):
@@ -172,12 +182,16 @@ def main() -> None:
     fast, fast_wall = _best([_fps2(rec, args.frames) for _ in range(args.repeat)])
     general, general_wall = _best([_fps2(rec, args.frames, general=True)
                                    for _ in range(args.repeat)])
+    ref, ref_wall = _best([_fps2(rec, args.frames, general=True, numpy_reference=True)
+                           for _ in range(args.repeat)])
     batch = batch_fps(rec, args.repeat)
     print(f"\nwhole method, {args.frames} frames, one core (frames per CPU second, best of "
           f"{args.repeat}; wall clock in brackets):")
     print(f"  streaming, MagShieldStream.step (compiled path) {fast:8.0f}  ({fast_wall:.0f})")
     print(f"  streaming, step_general (Python layers)         {general:8.0f}  ({general_wall:.0f})"
           f"   fast / general = {fast / general:.2f}x")
+    print(f"  streaming, numpy reference (MAGSHIELD_NUMPY=1)   {ref:8.0f}  ({ref_wall:.0f})"
+          f"   fast / numpy = {fast / ref:.2f}x")
     print(f"  batch, run_method(rec, 'magshield')             {batch:8.0f}"
           f"   streaming / batch = {fast / batch:.2f}x")
     sp = split(rec, args.frames)
