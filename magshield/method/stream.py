@@ -126,6 +126,8 @@ class MagShieldStream:
 _LEAVES = list(LEAF_INDICES)
 _F8 = np.dtype(np.float64)
 _SHAPE = (NUM_IMUS, 3)
+_ALL_VALID = np.ones(NUM_IMUS, bool)
+_ALL_VALID.setflags(write=False)
 
 
 def _as_frame(x: np.ndarray) -> np.ndarray:
@@ -222,7 +224,7 @@ class _FastFrame:
         cor._t_last = t
         R_c, a_c, g_c, R_GB_c, w, usable = cor.step_features(R_GS, acc_G, gyr_G, disturbed, dt,
                                                              finite, self.R_SB)
-        valid = np.ones(NUM_IMUS, bool)
+        valid = _ALL_VALID.copy()
         if not usable:
             valid[_LEAVES] = False
         return StreamFrame(t=t, R_GS=R_c, R_GB=R_GB_c, acc_G=a_c, gyr_G=g_c,

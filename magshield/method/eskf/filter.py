@@ -293,6 +293,7 @@ class ESKF:
             self._packed_for = self.params
             self._use = np.ones((self.n, 3), bool)
             self._dts = np.empty(self.n)
+            self._all_valid = np.ones(self.n, bool)
         dts = self._dts
         dts.fill(t - st.t_last)
         st.t_last = t
@@ -306,7 +307,7 @@ class ESKF:
             P += P.transpose(0, 2, 1)
             P *= 0.5
         st.R_GS = R_out
-        self.last_valid = np.ones(self.n, bool)
+        self.last_valid = self._all_valid.copy()
         self.last_mag_used = used
         return R_out
 
