@@ -14,14 +14,17 @@ pytest.importorskip("numba")
 torch = pytest.importorskip("torch")
 
 
-def _net(hidden: int = 32, seed: int = 0):
+def _net(hidden: int = 32, seed: int = 0, feature_set: int = 1):
     from magshield.method.corrector.model import CorrectorConfig, YawCorrectorNet
 
     torch.manual_seed(seed)
-    # feature set 1 (63 features): the layout the compiled kernels compute (FEATURE_LAYOUT)
-    net = YawCorrectorNet(CorrectorConfig(hidden=hidden, feature_set=1))
+    # feature set 1 (63 features) or 2 (68): the compiled kernels compute both (set 2 on
+    # frames where every heading is trusted)
+    cfg = CorrectorConfig(hidden=hidden, feature_set=feature_set)
+    net = YawCorrectorNet(cfg)
     rng = np.random.default_rng(seed)
-    net.set_normalisation(rng.normal(size=63) * 0.1, rng.uniform(0.5, 2.0, size=63))
+    F = cfg.num_features
+    net.set_normalisation(rng.normal(size=F) * 0.1, rng.uniform(0.5, 2.0, size=F))
     return net.eval()
 
 
@@ -71,7 +74,7 @@ def test_float16_weights_equal_their_numpy_reference_and_stay_near_float32():
 
 def test_corrector_kernels_equal_the_numpy_functions():
     from magshield.method.corrector import kernels
-    from magshield.method.corrector.features import corrector_features
+    from magshield.method.corrector.features import corrector_features, corrector_inputs
     from magshield.method.corrector.weight import apply_yaw_correction
     from magshield.method.pipeline import _global_readings
 
@@ -99,6 +102,14 @@ def test_corrector_kernels_equal_the_numpy_functions():
             feat2 = np.zeros(63, np.float32)
             assert K.features(R_GS, acc_ref, R_SB, bone, np.empty((NUM_IMUS, 3, 3)), feat2)
             np.testing.assert_allclose(feat2, want, rtol=1e-6, atol=1e-6)
+            # Feature set 2 on an all-trusted frame: what features.py defines for it.
+            assert kernels.supports(2, 68) and kernels.supports(1, 63)
+            feat3 = np.full(68, 7.0, np.float32)  # the bits are written, not assumed
+            assert K.features(R_GS, acc_ref, R_SB, bone, np.empty((NUM_IMUS, 3, 3)), feat3)
+            for untrusted in (None, np.zeros(NUM_IMUS, bool)):
+                want2 = corrector_inputs(R_GB_ref if bone else R_GS, acc_ref, untrusted, 2)
+                assert want2.shape == (68,)
+                np.testing.assert_allclose(feat3, want2, rtol=1e-6, atol=1e-6)
         cs = rng.normal(size=10).astype(np.float32)
         w = float(rng.uniform())
         delta = np.zeros(5)
@@ -133,8 +144,8 @@ def rec():
                     sensor="consumer", seed=0, grow_room=True)
 
 
-@pytest.mark.parametrize("k", [3, 1])
-def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k):
+@pytest.mark.parametrize(("k", "feature_set"), [(3, 2), (1, 1)])
+def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k, feature_set):
     from magshield.method.corrector.inference import CorrectorParams
     from magshield.method.corrector.model import save_checkpoint
     from magshield.method.detector import DetectorParams
@@ -142,7 +153,8 @@ def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k):
     from magshield.method.pipeline import calibration_of
     from magshield.method.stream import MagShieldStream
 
-    weights = str(save_checkpoint(tmp_path / "c.pt", _net(hidden=32, seed=1)))
+    weights = str(save_checkpoint(tmp_path / "c.pt", _net(hidden=32, seed=1,
+                                                          feature_set=feature_set)))
     params = MagShieldParams(corrector=CorrectorParams(weights=weights, schedule="official"),
                              detector=DetectorParams(k=k))
     R_SB, p_B = calibration_of(rec)

@@ -186,8 +186,9 @@ class StreamingCorrector:
         # Compiled path: the LSTM compiled and the network's inputs the kernels' layout.
         lstm = self.stream._lstm
         self._K = _kernels.get() if isinstance(lstm, FastLSTM) else None
-        if self._K is not None and (corrector.config.num_features != _kernels.FEATURE_LAYOUT[0]
-                                    or lstm.num_inputs != _kernels.FEATURE_LAYOUT[0]):
+        cfg = corrector.config
+        if self._K is not None and not (_kernels.supports(cfg.feature_set, cfg.num_features)
+                                        and lstm.num_inputs == cfg.num_features):
             self._K = None
         if self._K is not None:
             self._lstm = lstm

@@ -4,16 +4,18 @@
 - :func:`_readings_features_source`: one frame's global readings (``R_GB = R_GS R_SB``,
   ``acc_G = R_GS (a_S - b_acc) + g_W``, ``gyr_G = R_GS (w_S - b_gyr)``, as
   :func:`magshield.method.pipeline._global_readings`) and the corrector features of
-  :func:`.features.corrector_features` (the 63-number layout documented there);
+  :func:`.features.corrector_inputs` for a frame where every heading is trusted: feature set 1
+  (the 63 numbers of :func:`.features.corrector_features`) or set 2 (those, then five 0 bits);
 - :func:`_features_source`: the features alone, from given readings;
 - :func:`_correct_source`: ``Delta = atan2(sin, cos)`` from the network's output (on usable
   frames) and the yaw correction of :func:`.weight.apply_yaw_correction` (leaves rotated about the
   vertical by ``-w Delta``; the root untouched), plus the corrected bone orientations.
 
 The numpy functions they mirror stay the reference; tests compare both (features to float32
-round-off, readings and corrections to 1e-12). :data:`FEATURE_LAYOUT` names the layout these
-kernels compute: callers use them only when the network's inputs are that layout, and fall back
-to the numpy features otherwise.
+round-off, readings and corrections to 1e-12). :data:`FEATURE_LAYOUT` names the pose layout
+these kernels compute and :func:`supports` the feature sets: callers use them only for those
+(and, for set 2, only on frames without an untrusted heading), and fall back to the numpy
+features otherwise.
 
 Built on first use (numba, cached on disk); None without numba or with ``MAGSHIELD_NUMPY=1``.
 """
@@ -26,10 +28,19 @@ import numpy as np
 
 from ...constants import LEAF_INDICES, NUM_IMUS, ROOT_INDEX
 from ..lstm_kernel import use_compiled
-from .features import NUM_FEATURES
+from .features import FEATURE_SET_SIZES, NUM_FEATURES
 
-#: The feature layout the kernels compute: (number of features, leaf order, root index).
+#: The pose feature layout the kernels compute: (number of features, leaf order, root index).
 FEATURE_LAYOUT = (63, tuple(LEAF_INDICES), ROOT_INDEX)
+#: Feature sets the kernels compute, with their sizes (set 2 on all-trusted frames only).
+FEATURE_SETS = {1: 63, 2: 63 + len(LEAF_INDICES)}
+
+
+def supports(feature_set: int, num_features: int) -> bool:
+    """True when the kernels compute this feature set (of this size) and features.py defines
+    the same sizes (a test compares the values)."""
+    return (FEATURE_SETS.get(feature_set) == num_features
+            and FEATURE_SET_SIZES.get(feature_set) == num_features)
 
 _LEAVES = tuple(int(i) for i in LEAF_INDICES)
 _ROOT = int(ROOT_INDEX)
@@ -37,8 +48,9 @@ _N = int(NUM_IMUS)
 
 
 def _features_into(R, acc, feat):
-    """The 63 features of one frame from orientations R (6, 3, 3) to G and free accelerations
-    acc (6, 3) in G, float64 arithmetic, stored into feat (63,) float32; returns all finite."""
+    """The 63 pose features of one frame from orientations R (6, 3, 3) to G and free
+    accelerations acc (6, 3) in G, float64 arithmetic, stored into feat[:63] float32; the rest
+    of feat (set 2's "heading untrusted" bits) set to 0. Returns all finite."""
     r = _ROOT
     ok = True
     for i in range(3):  # gravity direction in the root frame: R_root^T (0, 0, -1)
@@ -55,6 +67,8 @@ def _features_into(R, acc, feat):
             for k in range(3):
                 feat[18 + 9 * n + 3 * i + k] = (R[r, 0, i] * R[lf, 0, k] + R[r, 1, i] * R[lf, 1, k]
                                                 + R[r, 2, i] * R[lf, 2, k])
+    for i in range(63, feat.shape[0]):
+        feat[i] = 0.0
     for i in range(feat.shape[0]):
         v = feat[i]
         if not (v - v == 0.0):  # NaN or inf
