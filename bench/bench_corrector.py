@@ -10,8 +10,10 @@ corrector) on sequences never used in training:
 The target: the corrector lowers the disturbed figure by >= 30 %, raises the clean one by <= 5 %.
 With ``--naive`` a second checkpoint (the naive-synthesis ablation) is scored alongside.
 
-Speed: streaming (batch 1, hidden state carried, one core) and batch inference (float32 and
-bfloat16 autocast), frames per second; synthesis frames/s per worker from a manifest if given.
+Speed: streaming (batch 1, hidden state carried, one core: the compiled step, the numpy
+reference and torch) and batch inference (float32 and bfloat16 autocast), frames per second;
+synthesis frames/s per worker from a manifest if given. The whole streaming method:
+``bench/bench_stream.py``.
 
   python bench/bench_corrector.py                                # shipped weights, full table
   python bench/bench_corrector.py --naive naive.pt --rooms 6     # with the ablation
@@ -30,7 +32,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from magshield.method.corrector.features import NUM_FEATURES
 from magshield.method.corrector.inference import YawCorrector, correct_readings
 from magshield.method.corrector.labels import corrector_labels
 
@@ -40,25 +41,30 @@ HELD_OUT_ROOM_SEED0 = 900_000
 def speed(corr: YawCorrector, frames_stream: int = 4000) -> dict[str, float]:
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(frames_stream, NUM_FEATURES)).astype(np.float32)
-    s = corr.stream()
-    for f in x[:100]:
-        s.step(f)
-    t = time.perf_counter()
-    for f in x:
-        s.step(f)
-    stream_fps = frames_stream / (time.perf_counter() - t)
+    x = rng.normal(size=(frames_stream, corr.config.num_features)).astype(np.float32)
+    from magshield.method.lstm_numpy import NumpyLSTM
+
+    s = corr.stream()  # compiled (FastLSTM) where numba is installed
+    ref = NumpyLSTM.from_module(corr.net, corr.config.hidden, corr.config.num_layers)
+    fps = {}
+    for name, step in (("stream_fps_1core", s.step), ("stream_numpy_fps_1core", ref.step)):
+        for f in x[:100]:
+            step(f)
+        t = time.perf_counter()
+        for f in x:
+            step(f)
+        fps[name] = frames_stream / (time.perf_counter() - t)
     # Torch per-frame reference (oneDNN off, as the brief suggests) for the ratio.
     net = corr.net
-    xt = torch.from_numpy(x[:1000]).reshape(-1, 1, 1, NUM_FEATURES)
+    xt = torch.from_numpy(x[:1000]).reshape(-1, 1, 1, x.shape[1])
     with torch.inference_mode(), torch.backends.mkldnn.flags(enabled=False):
         state = None
         t = time.perf_counter()
         for f in xt:
             _, state = net(f, state)
         torch_fps = len(xt) / (time.perf_counter() - t)
-    out = {"stream_numpy_fps_1core": stream_fps, "stream_torch_fps_1core": torch_fps}
-    xb = rng.normal(size=(256, 400, NUM_FEATURES)).astype(np.float32)
+    out = {**fps, "stream_torch_fps_1core": torch_fps}
+    xb = rng.normal(size=(256, 400, x.shape[1])).astype(np.float32)
     for prec in ("float32", "bfloat16"):
         corr.predict(xb[:8, :50], precision=prec)
         t = time.perf_counter()
