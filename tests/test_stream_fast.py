@@ -144,8 +144,10 @@ def rec():
                     sensor="consumer", seed=0, grow_room=True)
 
 
-@pytest.mark.parametrize(("k", "feature_set"), [(3, 2), (1, 1)])
-def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k, feature_set):
+@pytest.mark.parametrize(("k", "feature_set", "force"), [(3, 2, None), (1, 1, None),
+                                                        (3, 2, 1.0)])
+def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k, feature_set,
+                                                            force):
     from magshield.method.corrector.inference import CorrectorParams
     from magshield.method.corrector.model import save_checkpoint
     from magshield.method.detector import DetectorParams
@@ -155,7 +157,8 @@ def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k, f
 
     weights = str(save_checkpoint(tmp_path / "c.pt", _net(hidden=32, seed=1,
                                                           feature_set=feature_set)))
-    params = MagShieldParams(corrector=CorrectorParams(weights=weights, schedule="official"),
+    params = MagShieldParams(corrector=CorrectorParams(weights=weights, schedule="official",
+                                                       force_weight=force),
                              detector=DetectorParams(k=k))
     R_SB, p_B = calibration_of(rec)
     fast = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
@@ -185,6 +188,7 @@ def test_fast_stream_equals_the_general_path_frame_for_frame(rec, tmp_path, k, f
                                        err_msg=f"{name} at frame {j}")
         flagged += a.disturbed
     assert 0 < flagged < rec.num_frames and a.weight > 0
+    assert force is None or a.weight == force
     assert rec.num_frames - 10 < sum(took) < rec.num_frames  # NaN frames and frame 0 not
     assert not fast.step(acc[101], gyr[101], mag[101], rec.t[-1] + 0.01).valid[:5].any()
     from magshield.method.eskf import ESKFInputError
@@ -229,3 +233,35 @@ def test_fast_stream_with_a_dead_magnetometer_takes_the_general_path(rec, tmp_pa
         np.testing.assert_array_equal(a.delta[1], 0.0)  # rarm is leaf 1: never corrected
         np.testing.assert_allclose(a.R_GS, b.R_GS, atol=1e-9)
     assert not fast._all_anchored
+
+
+def test_without_the_compiled_kernels_the_numpy_path_gives_the_same_numbers(rec, tmp_path,
+                                                                          monkeypatch):
+    """MAGSHIELD_NUMPY=1 (as without numba): NumpyLSTM and numpy features through the Python
+    layers, no fast path; the same numbers as the compiled path to float32 round-off."""
+    from magshield.method.corrector.inference import CorrectorParams
+    from magshield.method.corrector.model import save_checkpoint
+    from magshield.method.lstm_numpy import NumpyLSTM
+    from magshield.method.params import MagShieldParams
+    from magshield.method.pipeline import calibration_of
+    from magshield.method.stream import MagShieldStream
+
+    weights = str(save_checkpoint(tmp_path / "c.pt", _net(hidden=32, seed=5, feature_set=2)))
+    params = MagShieldParams(corrector=CorrectorParams(weights=weights))
+    R_SB, p_B = calibration_of(rec)
+    fast = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    monkeypatch.setenv("MAGSHIELD_NUMPY", "1")
+    slow = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    monkeypatch.delenv("MAGSHIELD_NUMPY")
+    assert slow._fast is None and slow._correct._K is None
+    assert type(slow._correct.stream._lstm) is NumpyLSTM and fast._fast is not None
+    moved = 0.0
+    for j in range(rec.num_frames):
+        a = fast.step(rec.acc_S[j], rec.gyr_S[j], rec.mag_S[j], rec.t[j])
+        b = slow.step(rec.acc_S[j], rec.gyr_S[j], rec.mag_S[j], rec.t[j])
+        np.testing.assert_array_equal(a.detector_flag, b.detector_flag)
+        assert a.weight == pytest.approx(b.weight, abs=1e-12)
+        np.testing.assert_allclose(a.delta, b.delta, atol=1e-5)
+        np.testing.assert_allclose(a.R_GS, b.R_GS, atol=1e-5)
+        moved = max(moved, float(np.abs(a.delta).max()) * a.weight)
+    assert moved > 1e-3  # the correction acted, so the comparison covers it
