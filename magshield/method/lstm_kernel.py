@@ -8,7 +8,9 @@ beyond the output. :class:`~.lstm_numpy.NumpyLSTM` stays the reference; tests co
 
 Where the time goes: at hidden 256 x 2 layers the two fused gate matrices are 2 x 2 MB of
 float32, more than this machine's 2 MB L2 per core, so every frame streams them from L3; the
-step is memory-bound at ~4 MB per frame (bench/bench_stream.py). ``weights="float16"`` stores
+step is memory-bound at ~4 MB per frame (bench/bench_stream.py); rows of an input that is 0
+(the first layer's ReLU output is 0 for about a third of its units) are not read at all (the
+same numbers: they add 0). ``weights="float16"`` stores
 the two gate matrices as IEEE half precision (converted to float32 in registers, arithmetic
 float32): half the bytes per frame, and outputs that differ from float32 weights by the
 rounding of the weights (3.5e-5 rad on the corrector's angles in bench/bench_stream.py);
@@ -113,6 +115,8 @@ def _lstm_step_source(x, W_in, b_in, W, B, W_out, b_out, h, c, zh, gates, out):
             gates[j] = 0.0
         for i in range(2 * H):
             zi = zh[i]
+            if zi == 0.0:  # ReLU zeros (a third of layer 0's input): skip reading that row
+                continue
             for j in range(G):
                 gates[j] += zi * _as_f32(W[layer, i, j])
         for j in range(G):
