@@ -14,7 +14,8 @@ corrector, all in the same process, pinned to one CPU:
   LSTM, weight + correction, and the Python glue (the rest), microseconds per frame;
 * the LSTM step alone in a tight loop (its weights warm in cache) for comparison;
 * the same with ``stream_weights="float16"`` (the LSTM's gate matrices stored as float16: half
-  the memory per frame), and how far its angles are from the float32 path's on this recording.
+  the memory per frame);
+* how far the streamed angles (``Delta``) are from the batch path's, float32 and float16.
 
 Frames/s are given per second of this thread's CPU time (``time.thread_time``: what a core of
 its own would give; on this shared machine another process often runs on the same core, and the
@@ -138,15 +139,27 @@ def lstm_alone(rec, n: int = 2000, weights: str = "float32") -> float:
     return 1e6 * (time.thread_time() - c0) / n
 
 
-def float16_gap(rec, frames: int) -> float:
-    """Largest difference of the predicted angles (rad), float16 against float32 weights."""
+def gaps_to_batch(rec, frames: int) -> dict[str, float]:
+    """Largest differences of the predicted angles (rad) over the first ``frames`` frames:
+    streaming (float32 and float16 weights) against the batch path, and float16 against
+    float32."""
+    from magshield.method.pipeline import run_method
+
+    d_batch = run_method(rec.raw(), "magshield").extras["delta"]
     a, b = _make(rec), _make(rec, "float16")
-    gap = 0.0
+    out = dict.fromkeys(("float32 vs batch", "float16 vs batch", "float16 vs float32"), 0.0)
+
+    def gap(x, y):
+        return float(np.abs(np.angle(np.exp(1j * (x - y)))).max())
+
     for k in range(frames):
         da = a.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k]).delta
         db = b.step(rec.acc_S[k], rec.gyr_S[k], rec.mag_S[k], rec.t[k]).delta
-        gap = max(gap, float(np.abs(np.angle(np.exp(1j * (da - db)))).max()))
-    return gap
+        for key, g in (("float32 vs batch", gap(da, d_batch[k])),
+                       ("float16 vs batch", gap(db, d_batch[k])),
+                       ("float16 vs float32", gap(db, da))):
+            out[key] = max(out[key], g)
+    return out
 
 
 def batch_fps(rec, repeat: int = 2) -> float:
@@ -203,10 +216,12 @@ def main() -> None:
     f16, f16_wall = _best([_fps2(rec, args.frames, weights="float16")
                            for _ in range(args.repeat)])
     print(f"\nstream_weights='float16': streaming {f16:.0f} frames/s ({f16_wall:.0f} wall) "
-          f"({f16 / fast:.2f}x float32); LSTM alone {lstm_alone(rec, weights='float16'):.1f} us;"
-          f" angles within {float16_gap(rec, args.frames):.1e} rad of float32's")
+          f"({f16 / fast:.2f}x float32); LSTM alone {lstm_alone(rec, weights='float16'):.1f} us")
     sp16 = split(rec, args.frames, "float16")
     print("  split: " + ", ".join(f"{k} {v:.1f}" for k, v in sp16.items()))
+    gaps = gaps_to_batch(rec, args.frames)
+    print("largest difference of the predicted angles, rad: "
+          + ", ".join(f"{k} {v:.1e}" for k, v in gaps.items()))
     print(f"load average after: {_load()}")
     print(f"target >= 5000 frames/s: float32 {'met' if fast >= 5000 else 'MISSED'} "
           f"({fast:.0f}), float16 weights {'met' if f16 >= 5000 else 'MISSED'} ({f16:.0f})")
