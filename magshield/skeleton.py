@@ -100,8 +100,7 @@ class Skeleton:
     def offsets(self) -> np.ndarray:
         """(24, 3) rest offset of each joint from its parent in C, m (row 0: the pelvis itself)."""
         off = self.rest_joints.copy()
-        for j in range(1, NUM_JOINTS):
-            off[j] = self.rest_joints[j] - self.rest_joints[self.parents[j]]
+        off[1:] -= self.rest_joints[np.asarray(self.parents[1:])]  # same numbers, no loop
         return off
 
     @property

@@ -237,7 +237,10 @@ def build_humanoid(skeleton: Skeleton | None = None,
     skeleton = skeleton or default_skeleton()
     placement = placement or ImuPlacement.nominal()
     p_B, R_SB = placement.resolve(skeleton)
-    calib_p_B, calib_R_SB = ImuPlacement.nominal().resolve(skeleton)
+    if placement.is_nominal:  # the same resolution twice: copy it
+        calib_p_B, calib_R_SB = p_B.copy(), R_SB.copy()
+    else:
+        calib_p_B, calib_R_SB = ImuPlacement.nominal().resolve(skeleton)
 
     spec = mujoco.MjSpec()
     spec.modelname = "magshield_humanoid"
