@@ -48,6 +48,9 @@ IMU_JOINTS: tuple[int, ...] = tuple(
 DEFAULT_RATE_HZ: float = 100.0
 #: Highest sensor rate the simulator accepts, Hz (a typo like 1e9 would need ~180 GiB).
 MAX_RATE_HZ: float = 10_000.0
+#: The longest built-in clip / session, s (4 h: a session of an hour and then some; at 100 Hz a
+#: Recording of 4 h is about 6 GB with its truth, and 1e9 s asked for terabytes).
+MAX_CLIP_DURATION_S: float = 4 * 3600.0
 
 # --- The paper's thresholds (defaults; every dataclass that uses them takes them from here). ---
 #: Gravity observation is used when ``| |a| - GRAVITY | < EPS_ACC`` (m/s^2).

@@ -212,3 +212,58 @@ def test_suite_values_refused_before_any_work(tmp_path, capsys, line, key):
     assert main(["bench", str(suite), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     _one_line_error(capsys, key, "s.toml")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("params, needle", [
+    ('{"eps_m": "abc"}', "eps_m"),  # was a TypeError traceback
+    ('{"k": 99}', "k"),  # was a segmentation fault in the compiled detector (exit 139)
+    ('{"eskf": 5}', "eskf"), ('{"detector": [1]}', "detector"),  # TypeErrors
+    ('[1, 2]', "--params"),  # was "cannot read config (No such file or directory)"
+])
+def test_run_bad_parameter_tables(rec_path, tmp_path, capsys, params, needle):
+    out = tmp_path / "o.npz"
+    assert main(["run", str(rec_path), "--method", "detector", "--params", params,
+                 "--out", str(out)]) == 2
+    _one_line_error(capsys, needle)
+    assert not out.exists()
+
+
+def test_run_bad_method_specific_parameters(rec_path, tmp_path, capsys):
+    out = tmp_path / "o.npz"
+    for method, params, needle in (("gyro-only", '{"init_s": "x"}', "init_s"),
+                                   ("magshield", '{"corrector": 5}', "corrector")):
+        assert main(["run", str(rec_path), "--method", method, "--params", params,
+                     "--out", str(out)]) == 2, method
+        _one_line_error(capsys, needle)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["simulate", "--clip", "walk_turns", "--smooth-s", "1e9"], "--smooth-s"),  # 5.8 TiB
+    (["simulate", "--clip", "walk_turns", "--duration", "1e9"], "--duration"),  # 745 GiB
+    (["demo", "--duration", "2", "--scene", "nonsense", "--no-rrd"], "nonsense"),  # was exit 1
+    (["demo", "--duration", "2", "--clip", "nonsense", "--no-rrd"], "--clip"),
+    (["synth", "--preset", "nope"], "--preset"),  # was exit 1
+    (["synth", "--sequences-per-shard", "0"], "--sequences-per-shard"),
+    (["train-poser", "--clips", "walk_turns", "--steps", "-1"], "--steps"),  # was exit 0
+    (["train-poser", "--clips", "walk_turns", "--hidden", "0"], "--hidden"),  # was exit 0
+    (["train", "--lr", "nan"], "--lr"), (["train", "--batch-size", "0"], "--batch-size"),
+    (["scene", "office", "--max-sources", "-1"], "--max-sources"),  # was exit 0
+    (["clips", "--write-amass", "OUT", "--fps", "0"], "--fps"),  # did not name the flag
+    (["view", "x.rrd", "--port", "0"], "--port"),
+])
+def test_bad_flags_exit_2_naming_the_flag(tmp_path, capsys, argv, needle):
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    if argv[0] in ("simulate", "demo", "synth", "train-poser"):
+        argv += ["--out", str(tmp_path / ("o.npz" if argv[0] == "simulate" else "o"))]
+    assert main(argv) == 2, argv
+    _one_line_error(capsys, needle)
+
+
+def test_config_files_refuse_values_of_the_wrong_type(tmp_path, capsys):
+    cfg = tmp_path / "c.json"
+    for text, needle in (('{"duration_s": "x"}', "duration_s"),  # TypeError before
+                         ('{"num_shards": 1.5}', "num_shards")):
+        cfg.write_text(text)
+        assert main(["synth", "--out", str(tmp_path / "s"), "--config", str(cfg)]) == 2
+        _one_line_error(capsys, needle)
+    assert not (tmp_path / "s").exists()

@@ -67,3 +67,25 @@ def positive_int(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
     return n
+
+
+def nonneg_int(text: str) -> int:
+    """An integer >= 0."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0")
+    return n
+
+
+def port(text: str) -> int:
+    """A TCP port number: 1 .. 65535."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 1 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a port number 1 .. 65535")
+    return n

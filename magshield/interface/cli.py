@@ -103,7 +103,8 @@ def _run_command(args: argparse.Namespace) -> int:
     """Run one subcommand: its return code, or one line on stderr and the exit status.
 
     Bad input (any :class:`magshield.errors.InputError`, or a ValueError) exits 2, a failed run
-    (:class:`~magshield.errors.RunError`, an OSError while writing) exits 1, Ctrl-C exits 130.
+    (:class:`~magshield.errors.RunError`, an OSError while writing, running out of memory)
+    exits 1, Ctrl-C exits 130.
     Anything else is a bug and keeps its traceback."""
     from magshield.errors import InputError, RunError
 
@@ -119,6 +120,10 @@ def _run_command(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     except (RunError, OSError) as e:
         print(f"{name}: failed: {_one_line(e)}", file=sys.stderr)
+        return EXIT_FAILED
+    except MemoryError as e:  # a run larger than this machine (e.g. a huge duration x rate)
+        print(f"{name}: failed: out of memory ({_one_line(e)}); try a shorter --duration or a "
+              "lower rate", file=sys.stderr)
         return EXIT_FAILED
     return int(rc or 0)
 

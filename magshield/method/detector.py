@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..config import from_mapping
-from ..constants import DETECTOR_K, EPS_MAG
+from ..constants import DETECTOR_K, EPS_MAG, NUM_IMUS
+from ..errors import ParamsError
 from ..rotations import norm_last
 
 __all__ = ["DetectorParams", "norm_ok", "nearest_neighbours", "detect", "detect_from_ok",
@@ -38,10 +39,14 @@ class DetectorParams:
     eps_m: float = EPS_MAG
 
     def __post_init__(self) -> None:
-        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
-            raise ValueError(f"DetectorParams.k must be an integer >= 1, got {self.k!r}")
-        if not (np.isfinite(self.eps_m) and self.eps_m > 0):
-            raise ValueError(f"DetectorParams.eps_m must be > 0, got {self.eps_m!r}")
+        if (isinstance(self.k, (bool, np.bool_)) or not isinstance(self.k, (int, np.integer))
+                or not 1 <= self.k <= NUM_IMUS):
+            raise ParamsError(f"DetectorParams.k must be an integer 1 .. {NUM_IMUS} (the IMUs "
+                              f"in a neighbourhood, itself included), got {self.k!r}")
+        if (isinstance(self.eps_m, (bool, np.bool_))
+                or not isinstance(self.eps_m, (int, float, np.integer, np.floating))
+                or not (np.isfinite(self.eps_m) and self.eps_m > 0)):
+            raise ParamsError(f"DetectorParams.eps_m must be a number > 0, got {self.eps_m!r}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> DetectorParams:

@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from ..constants import GRAVITY_W, NUM_IMUS
+from ..errors import ParamsError
 from ..readings import Readings
 from ..recording import Recording
 from ..skeleton import Skeleton
@@ -113,6 +114,16 @@ def register_method(name: str, fn: MethodFn, *, overwrite: bool = True,
         BRIDGES_GAPS.discard(name)
 
 
+def _table(x: Any, what: str) -> dict[str, Any]:
+    """A parameter table as a dict (None: empty); anything but a mapping is refused."""
+    if x is None:
+        return {}
+    if not isinstance(x, Mapping):
+        raise ParamsError(f"{what} must be a table (a JSON object / TOML table of "
+                          f"parameters), got {x!r}")
+    return dict(x)
+
+
 def split_params(params: Mapping[str, Any] | None,
                  default_k: int) -> tuple[BaseParams, DetectorParams]:
     """``{"base": KIND, "vqf": {...}, "eskf": {...}, "detector": {...}, **flat}`` -> the base
@@ -123,10 +134,11 @@ def split_params(params: Mapping[str, Any] | None,
     base when it is of the same kind (``{"tau_mag": 20}`` = the default base with tau_mag 20),
     else the kind's own defaults (ESKF: the ``huber`` preset unless one is named).
     """
-    params = dict(params or {})
+    params = _table(params, "params")
     kind = params.pop("base", None)
-    sub = {"eskf": dict(params.pop("eskf", {}) or {}), "vqf": dict(params.pop("vqf", {}) or {})}
-    d = {"k": default_k, **dict(params.pop("detector", {}) or {})}
+    sub = {"eskf": _table(params.pop("eskf", None), "params key 'eskf'"),
+           "vqf": _table(params.pop("vqf", None), "params key 'vqf'")}
+    d = {"k": default_k, **_table(params.pop("detector", None), "params key 'detector'")}
     keys = {"eskf": {f.name for f in fields(ESKFParams)} | {"preset"},
             "vqf": {f.name for f in fields(VQFBaseParams)}}
     d_keys = {f.name for f in fields(DetectorParams)}
@@ -363,8 +375,12 @@ def _detector_method(rec: Recording, *, params=None, pose_source=None) -> Readin
 
 
 def _gyro_only_method(rec: Recording, *, params=None, pose_source=None) -> Readings:
-    params = dict(params or {})
-    init_s = float(params.pop("init_s", GYRO_ONLY_INIT_S))
+    params = _table(params, "params")
+    init_s = params.pop("init_s", GYRO_ONLY_INIT_S)
+    if isinstance(init_s, bool) or not isinstance(init_s, (int, float, np.integer, np.floating)):
+        raise ParamsError(f"gyro-only: parameter init_s must be a number >= 0 (s), got "
+                          f"{init_s!r}")
+    init_s = float(init_s)
     if not (np.isfinite(init_s) and init_s >= 0):
         raise ValueError(f"gyro-only: init_s must be a number >= 0 (s), got {init_s!r}")
     if params.get("k", (params.get("detector") or {}).get("k", 1)) != 1:
@@ -455,7 +471,7 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
         hint = f" (renamed: use {RENAMED_METHODS[method]})" if method in RENAMED_METHODS else ""
         raise ValueError(f"unknown method {method!r}{hint}; available: {sorted(METHODS)}")
     raw = rec.raw()
-    params = dict(params or {})
+    params = _table(params, "params")
     # A pose source named in the parameters (a suite's [params.METHOD] pose_source = "poser:...").
     spec = params.pop("pose_source", None)
     if spec is not None:

@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 
 from ..constants import DEFAULT_RATE_HZ, IMU_NAMES, MAX_RATE_HZ, SMPL_JOINT_NAMES
+from ..errors import ClipError
 from ..recording import Recording
 from ..rotations import norm_last
 from ..skeleton import Skeleton, default_skeleton
@@ -62,6 +63,9 @@ PERTURB_ROT_STD_DEG: float = 5.0
 #: finite differences of raw mocap at 100-120 Hz turn millimetre jitter into accelerometer
 #: spikes of 100-300 m/s^2 (CMU BVH, measured); 20 ms keeps motion up to ~8 Hz.
 CAPTURED_SMOOTH_S: float = 0.02
+#: The largest motion-smoothing sigma accepted, s: beyond it the motion is no longer the clip's
+#: (and the Gaussian kernel's length grows with it: 1e9 s asked for terabytes).
+MAX_SMOOTH_S: float = 10.0
 #: A body point this far outside the room box counts as outside (the floor plane gets rounding), m.
 ROOM_TOLERANCE_M: float = 1e-3
 #: Clearance ``grow_room=True`` leaves between the body and the grown room's walls and ceiling, m.
@@ -296,8 +300,9 @@ def simulate(
     clip = _resolve_clip(clip, seed, rate_hz, scn)
     if smooth_s is None:
         smooth_s = 0.0 if clip.source == "procedural" else CAPTURED_SMOOTH_S
-    if not (smooth_s >= 0 and math.isfinite(smooth_s)):
-        raise ValueError(f"smooth_s must be >= 0 (seconds), got {smooth_s}")
+    if not (0 <= smooth_s <= MAX_SMOOTH_S):  # NaN fails too
+        raise ClipError(f"smooth_s (--smooth-s) = {smooth_s!r}: expected a Gaussian sigma "
+                        f"0 .. {MAX_SMOOTH_S:g} s")
     model = get_sensor_model(sensor)
     box = _room_box(scn)
     shift = None

@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", metavar="NAME", help="print one clip's parameters as JSON")
     parser.add_argument("--seed", type=argtypes.seed, default=0,
                         help="seed for --write-amass (default 0)")
-    parser.add_argument("--fps", type=float, default=DEFAULT_RATE_HZ,
+    parser.add_argument("--fps", type=argtypes.rate_hz, default=DEFAULT_RATE_HZ,
                         help="frame rate for --write-amass, Hz (default 100)")
     parser.add_argument("--duration-s", type=argtypes.positive_float, default=None,
                         help="duration for --write-amass, s (default: each clip's own)")
@@ -48,7 +48,10 @@ def run(args: argparse.Namespace) -> int:
                           for k, v in match[0].params.items()}, indent=2))
         return 0
     if args.write_amass:
+        from magshield.interface.outputs import prepare_outputs
+
         out: Path = args.write_amass
+        prepare_outputs("clips", folders=[("--write-amass", out)])
         for info in infos:
             try:
                 clip = make_clip(info.name, duration_s=args.duration_s, seed=args.seed,

@@ -90,6 +90,23 @@ def run(args: argparse.Namespace) -> int:
         scene = str(Path(scene).resolve())
     if Path(clip).suffix in (".npz", ".bvh"):
         clip = str(Path(clip).resolve())
+    # Bad input is named before any work (exit 2), not reported as a failed simulation.
+    from magshield.constants import MAX_CLIP_DURATION_S
+    from magshield.errors import ClipError
+    from magshield.sim.clips import list_clips
+    from magshield.sim.scenes import load_scene
+    from magshield.sim.sensors import get_sensor_model
+
+    load_scene(scene)
+    get_sensor_model(args.sensor)
+    if Path(clip).suffix not in (".npz", ".bvh") and clip not in [c.name for c in list_clips()]:
+        raise ClipError(f"--clip {clip!r}: neither a built-in clip nor an AMASS .npz / .bvh "
+                        f"file; built-in clips: {[c.name for c in list_clips()]}")
+    if Path(clip).suffix in (".npz", ".bvh") and not Path(clip).is_file():
+        raise ClipError(f"--clip {clip!r}: no such file")
+    if args.duration is not None and args.duration > MAX_CLIP_DURATION_S:
+        raise ClipError(f"--duration {args.duration:g}: expected at most "
+                        f"{MAX_CLIP_DURATION_S:g} s ({MAX_CLIP_DURATION_S / 3600:g} h)")
     dur = "its own length" if args.duration is None else f"{args.duration:g} s"
     sc = Scenario(scene=scene, clip=clip, sensor=args.sensor, seed=args.seed,
                   duration_s=args.duration, name="demo")

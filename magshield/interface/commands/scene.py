@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--step-m", type=argtypes.positive_float, default=0.05,
                         help="grid step of the map and the search, m (default 0.05)")
     parser.add_argument("--toml", action="store_true", help="print the scene as TOML and stop")
-    parser.add_argument("--max-sources", type=int, default=40,
+    parser.add_argument("--max-sources", type=argtypes.nonneg_int, default=40,
                         help="list at most this many sources (default 40)")
     parser.add_argument("--full-room", action="store_true",
                         help="map the whole room (default: the part where the field departs)")

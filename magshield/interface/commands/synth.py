@@ -30,13 +30,10 @@ from magshield.interface import argtypes
 
 
 def load_config_file(path: str) -> dict:
-    """A TOML or JSON config file -> dict; exits with a message naming the file."""
+    """A TOML or JSON config file -> dict; a bad one raises an error naming the file (exit 2)."""
     from magshield.config import load_config_file as _load
 
-    try:
-        return _load(path)
-    except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
+    return _load(path)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="named configuration: shipped, naive, tiny (options below override it)")
     p.add_argument("--config", help="TOML/JSON file with SynthConfig keys")
     p.add_argument("--shards", type=argtypes.positive_int, dest="num_shards")
-    p.add_argument("--sequences-per-shard", type=int, dest="sequences_per_shard")
+    p.add_argument("--sequences-per-shard", type=argtypes.positive_int, dest="sequences_per_shard")
     p.add_argument("--duration", type=argtypes.positive_float, dest="duration_s",
                    help="seconds per sequence")
     p.add_argument("--rate", type=argtypes.rate_hz, dest="rate_hz",
@@ -65,13 +62,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_config(args: argparse.Namespace):
+    from magshield.errors import ParamsError
     from magshield.sim.synth import SYNTH_PRESETS, SynthConfig
 
     d: dict = {}
     if args.preset:
         if args.preset not in SYNTH_PRESETS:
-            raise SystemExit(f"error: unknown --preset {args.preset!r}; known: "
-                             f"{sorted(SYNTH_PRESETS)}")
+            raise ParamsError(f"unknown --preset {args.preset!r}; known: "
+                              f"{sorted(SYNTH_PRESETS)}")
         d.update(SYNTH_PRESETS[args.preset])
     if args.config:
         d.update(load_config_file(args.config))

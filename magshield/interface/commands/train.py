@@ -65,17 +65,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --preset: synthesis processes")
     p.add_argument("--config", help="TOML/JSON file with TrainConfig keys")
     p.add_argument("--steps", type=argtypes.positive_int)
-    p.add_argument("--seq-len", type=int, dest="seq_len")
-    p.add_argument("--batch-size", type=int, dest="batch_size")
-    p.add_argument("--lr", type=float)
+    p.add_argument("--seq-len", type=argtypes.positive_int, dest="seq_len")
+    p.add_argument("--batch-size", type=argtypes.positive_int, dest="batch_size")
+    p.add_argument("--lr", type=argtypes.positive_float)
     p.add_argument("--seed", type=argtypes.seed)
-    p.add_argument("--threads", type=int, help="torch threads (default 2)")
-    p.add_argument("--max-minutes", type=float, dest="max_minutes")
+    p.add_argument("--threads", type=argtypes.positive_int, help="torch threads (default 2)")
+    p.add_argument("--max-minutes", type=argtypes.positive_float, dest="max_minutes")
     p.add_argument("--no-bf16", action="store_true", help="train in float32 (slower)")
     p.add_argument("--shards-in-memory", type=argtypes.positive_int, dest="shards_in_memory",
                    help="shards held at once per loader worker (default 4): training memory "
                         "does not grow with the data")
-    p.add_argument("--loader-workers", type=int, dest="loader_workers",
+    p.add_argument("--loader-workers", type=argtypes.nonneg_int, dest="loader_workers",
                    help="DataLoader worker processes reading shards (default 0: this process)")
     p.add_argument("--no-progress", action="store_true")
 

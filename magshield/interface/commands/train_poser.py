@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from magshield.interface import argtypes
+
 #: The shipped recipe: clips (built-in names; "cmu" = ../shared/data/cmu when present), seeds,
 #: seconds per sequence and the training settings.
 POSER_PRESETS: dict[str, dict] = {
@@ -46,14 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", choices=sorted(POSER_PRESETS), help="the shipped recipe")
     p.add_argument("--out", help="checkpoint to write (.pt); with --preset shipped default: "
                    "the package weights magshield/weights/poser.pt")
-    p.add_argument("--seeds", type=int, nargs="*", default=[0], help="one sequence per seed "
-                   "and built-in clip (files are used once)")
-    p.add_argument("--duration", type=float, default=40.0,
+    p.add_argument("--seeds", type=argtypes.seed, nargs="*", default=[0],
+                   help="one sequence per seed and built-in clip (files are used once)")
+    p.add_argument("--duration", type=argtypes.positive_float, default=40.0,
                    help="seconds per built-in sequence (files: their own length)")
-    p.add_argument("--steps", type=int)
-    p.add_argument("--max-minutes", type=float, dest="max_minutes")
-    p.add_argument("--seed", type=int, help="training seed")
-    p.add_argument("--hidden", type=int, help="LSTM width (default 128)")
+    p.add_argument("--steps", type=argtypes.positive_int)
+    p.add_argument("--max-minutes", type=argtypes.positive_float, dest="max_minutes")
+    p.add_argument("--seed", type=argtypes.seed, help="training seed")
+    p.add_argument("--hidden", type=argtypes.positive_int, help="LSTM width (default 128)")
 
 
 def _files(folder: Path) -> list[Path]:

@@ -28,6 +28,8 @@ import time
 import urllib.parse
 from pathlib import Path
 
+from magshield.interface import argtypes
+
 #: Default ports: the viewer's data (gRPC) server and the web viewer's page server.
 GRPC_PORT = 9876
 WEB_PORT = 9090
@@ -44,11 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bind", default="127.0.0.1",
                         help="address the servers listen on (default 127.0.0.1, this machine "
                         "only; 0.0.0.0 opens them to the network)")
-    parser.add_argument("--port", type=int, default=GRPC_PORT,
+    parser.add_argument("--port", type=argtypes.port, default=GRPC_PORT,
                         help=f"the viewer's data (gRPC) port (default {GRPC_PORT})")
-    parser.add_argument("--web-port", type=int, default=WEB_PORT,
+    parser.add_argument("--web-port", type=argtypes.port, default=WEB_PORT,
                         help=f"the web viewer's page port (default {WEB_PORT}; with --web)")
-    parser.add_argument("--at", type=float, default=None, metavar="SECONDS",
+    parser.add_argument("--at", type=argtypes.finite_float, default=None, metavar="SECONDS",
                         help="native viewer: open with the time cursor here (default: the "
                         "recording's first disturbance)")
     parser.add_argument("--screenshot", type=Path, default=None, metavar="PNG",

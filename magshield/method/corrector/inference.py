@@ -27,6 +27,7 @@ disturbance, and the weight rises as for one.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -154,6 +155,9 @@ class CorrectorParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> CorrectorParams:
+        if d is not None and not isinstance(d, Mapping):
+            raise ValueError(f"params key 'corrector' must be a table of corrector parameters, "
+                             f"got {d!r}")
         d = dict(d or {})
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)

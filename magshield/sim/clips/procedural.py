@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ...constants import DEFAULT_RATE_HZ, NUM_JOINTS
+from ...constants import DEFAULT_RATE_HZ, MAX_CLIP_DURATION_S, NUM_JOINTS
 from ...rotations import quat_to_matrix
 from ...skeleton import Skeleton, default_skeleton
 from ..clip import MotionClip
@@ -922,6 +922,9 @@ def build(name: str, p: ClipParams, *, seed: int = 0, fps: float = DEFAULT_RATE_
         raise ValueError(f"fps must be positive, got {fps}")
     if not (np.isfinite(p.duration_s) and p.duration_s >= 0.5):
         raise ValueError(f"clip {name!r}: duration_s={p.duration_s} is too short, need >= 0.5 s")
+    if p.duration_s > MAX_CLIP_DURATION_S:
+        raise ValueError(f"clip {name!r}: duration_s (--duration) = {p.duration_s:g} s: expected "
+                         f"at most {MAX_CLIP_DURATION_S:g} s ({MAX_CLIP_DURATION_S / 3600:g} h)")
     if p.still_s < 0 or p.ramp_s <= 0:
         raise ValueError(f"clip {name!r}: still_s must be >= 0 and ramp_s > 0, got "
                          f"{p.still_s}, {p.ramp_s}")
