@@ -10,7 +10,7 @@ import torch
 
 from ...constants import NUM_JOINTS, ROOT_INDEX
 from ..corrector.features import corrector_features
-from ..lstm_numpy import NumpyLSTM
+from ..lstm_kernel import make_lstm
 from .model import PoserNet, load_poser_checkpoint, rotation_from_6d_np
 from .protocol import PoseEstimate, check_inputs
 
@@ -77,10 +77,11 @@ class BuiltinPoser:
 
 
 class BuiltinPoserStream:
-    """One frame at a time; equals :meth:`BuiltinPoser.predict` to float32 round-off."""
+    """One frame at a time; equals :meth:`BuiltinPoser.predict` to float32 round-off (the LSTM
+    step compiled where numba is installed, :mod:`magshield.method.lstm_kernel`)."""
 
     def __init__(self, net: PoserNet) -> None:
-        self._lstm = NumpyLSTM.from_module(net, net.config.hidden, net.config.num_layers)
+        self._lstm = make_lstm(net, net.config.hidden, net.config.num_layers)
         self._R_rel = np.broadcast_to(np.eye(3), (NUM_JOINTS - 1, 3, 3)).copy()
         self._R_root = np.eye(3)
 
