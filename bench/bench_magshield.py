@@ -6,8 +6,9 @@ scenes and with seeds the corrector's training never saw and the base filter was
 (docs/tuning.md: held-out seeds 100-102; scenes kitchen, server_room, car_cabin; random rooms
 with seeds 900000+), plus clean sessions (Earth field only). Methods: the ablation on the
 default base (baseline k = 1, detector k = 3, magshield = detector + corrector, the corrector
-forced on with w = 1), the paper's ESKF (k = 1, k = 3) and the full method on the ESKF-Huber base
-with its own corrector, beside VQF, Madgwick and gyro-only.
+trained on the naive synthesis, the corrector forced on with w = 1), the paper's ESKF (k = 1,
+k = 3) and the full method on the ESKF-Huber base with its own corrector, beside VQF, Madgwick
+and gyro-only.
 
 Figures (degrees, seconds; pooled over the six IMUs, first 2 s left out): heading RMSE in
 disturbed and undisturbed time (the truth's labels), leaf-minus-root yaw error, heading max,
@@ -32,8 +33,9 @@ import warnings
 
 import numpy as np
 
-METHODS = ["baseline", "detector", "magshield", "magshield-forced", "eskf-paper",
-           "eskf-paper-detector", "eskf-huber-magshield", "vqf", "madgwick", "gyro-only"]
+METHODS = ["baseline", "detector", "magshield", "magshield-naive", "magshield-forced",
+           "eskf-paper", "eskf-paper-detector", "eskf-huber-magshield", "vqf", "madgwick",
+           "gyro-only"]
 COLS = ["heading_rmse_dist_deg", "heading_rmse_undist_deg", "leaf_root_yaw_mae_deg",
         "heading_max_deg", "recovery_mean_s"]
 HEAD = ["heading dist.", "heading undist.", "leaf-root yaw", "heading max", "recovery s"]
@@ -122,6 +124,10 @@ def targets(rows: list[dict]) -> None:
           f"(target <= +5 %: {'met' if a <= 1.05 * b else 'MISSED'})")
     a = mean(rows, "clean", "magshield-forced", lr)
     print(f"  clean leaf-root yaw, corrector forced on (w = 1) vs baseline: {ratio(a, b)}")
+    if any(r["method"] == "magshield-naive" for r in rows):
+        for kind in ("disturbed", "clean"):
+            a, b = mean(rows, kind, "magshield-naive", lr), mean(rows, kind, "baseline", lr)
+            print(f"  {kind} leaf-root yaw, naive-synthesis corrector vs baseline: {ratio(a, b)}")
     for kind, col, lim in (("disturbed", "heading_rmse_dist_deg", 1.0),
                            ("disturbed", "heading_rmse_undist_deg", 1.2)):
         a, b = mean(rows, kind, "magshield", col), mean(rows, kind, "vqf", col)

@@ -97,6 +97,15 @@ def test_ablation_variants_of_the_full_method(rec, weights):
     assert SHIPPED_CORRECTORS["v3_eskf_huber"].exists()
     eh = run_method(rec, "eskf-huber-magshield")
     assert eh.params["base"] == "eskf" and eh.params["corrector"]["weights"] == "v3_eskf_huber"
+    # The naive-synthesis ablation ships beside the default corrector, same network and inputs.
+    from magshield.method.corrector.inference import YawCorrector
+
+    naive = YawCorrector.load("naive")
+    assert naive.config.feature_set == YawCorrector.load().config.feature_set == 2
+    assert naive.payload["training"]["preset"] == "naive"
+    nv = run_method(rec, "magshield-naive")
+    assert nv.params["corrector"]["weights"] == "naive"
+    assert np.abs(nv.extras["delta"] - run_method(rec, "magshield").extras["delta"]).max() > 1e-3
 
 
 

@@ -448,10 +448,13 @@ def _magshield_variant(preset: dict[str, dict[str, Any]]) -> MethodFn:
     return fn
 
 
-#: Ablations of the full method: the corrector forced on (w = 1 on every frame), and the whole
-#: method on the ESKF with the Huber-weighted gravity update with the corrector trained on that
-#: base's errors (the earlier default; ``magshield/weights/README.md``).
+#: Ablations of the full method: the corrector forced on (w = 1 on every frame), the corrector
+#: trained on the naive synthesis (clean scene + random yaw walks, the paper's ablation), and
+#: the whole method on the ESKF with the Huber-weighted gravity update with the corrector
+#: trained on that base's errors (the earlier default; ``magshield/weights/README.md``).
 register_method("magshield-forced", _magshield_variant({"corrector": {"force_weight": 1.0}}),
+                bridges_gaps=True)
+register_method("magshield-naive", _magshield_variant({"corrector": {"weights": "naive"}}),
                 bridges_gaps=True)
 register_method("eskf-huber-magshield", _magshield_variant(
     {"eskf": {"preset": "huber"}, "corrector": {"weights": "v3_eskf_huber"}}), bridges_gaps=True)
