@@ -232,7 +232,7 @@ def test_fast_stream_with_a_dead_magnetometer_takes_the_general_path(rec, tmp_pa
         assert a.weight == b.weight and a.disturbed == b.disturbed
         np.testing.assert_array_equal(a.delta[1], 0.0)  # rarm is leaf 1: never corrected
         np.testing.assert_allclose(a.R_GS, b.R_GS, atol=1e-9)
-    assert not fast._all_anchored
+    assert not fast.fusion.heading_known[1] and fast.fusion.heading_known[[0, 2, 3, 4, 5]].all()
 
 
 def test_without_the_compiled_kernels_the_numpy_path_gives_the_same_numbers(rec, tmp_path,

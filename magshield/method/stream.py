@@ -30,7 +30,7 @@ import numpy as np
 from ..constants import GRAVITY_W, LEAF_INDICES, NUM_IMUS
 from ..skeleton import Skeleton
 from .corrector.inference import StreamingCorrector, YawCorrector, get_corrector
-from .detector import MAG_MISSING_NORM, mag_missing
+from .detector import MAG_MISSING_NORM
 from .eskf.filter import ESKF
 from .params import MagShieldParams
 from .pipeline import FusionStream
@@ -84,10 +84,6 @@ class MagShieldStream:
         self.R_SB = self.fusion.R_SB
         self._correct = StreamingCorrector(self.corrector, R_SB=self.R_SB,
                                            params=self.params.corrector)
-        #: Per IMU: a magnetometer sample has been seen (else its heading is untrusted);
-        #: the compiled path runs once every IMU has had one (the anchoring is then final).
-        self._anchored = np.zeros(NUM_IMUS, bool)
-        self._all_anchored = False
         self._fast = _FastFrame.build(self)
 
     def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
@@ -105,10 +101,9 @@ class MagShieldStream:
         fr = self.fusion.step(acc_S, gyr_S, mag_S, t)
         mag_used = self.fusion.mag_used.copy()
         valid = self.fusion.valid.copy()
-        if not self._all_anchored:
-            self._anchored |= ~mag_missing(np.asarray(mag_S, float))
-            self._all_anchored = bool(self._anchored.all())
-        untrusted = ~self._anchored
+        # Headings not referenced to a field yet (a dead magnetometer) are untrusted: the base's
+        # heading_known, the batch path's source too.
+        untrusted = ~np.asarray(self.fusion.heading_known, bool)
         # The detector's decision; an IMU without a magnetometer yet is no disturbance.
         disturbed = not bool(np.all(np.asarray(self.fusion.last_flags, bool) | untrusted))
         R_GS, acc_G, gyr_G, delta, w, usable = self._correct.step(
@@ -184,8 +179,8 @@ class _FastFrame:
         fus = self.fusion
         prev = fus.prev
         st = self.filter.state
-        if prev is None or not st.all_initialised or not self.stream._all_anchored:
-            return None  # (the general path tracks which headings are untrusted)
+        if prev is None or not st.all_initialised or not st.all_heading_ref:
+            return None  # (an untrusted heading: the general path)
         a, g, m = acc_S, gyr_S, mag_S
         if not (type(a) is np.ndarray and a.dtype == _F8 and a.flags.c_contiguous):
             a = _as_frame(a)

@@ -57,7 +57,7 @@ from ..method.corrector.features import (
     FEATURE_SET_SIZES,
     bone_orientations,
     corrector_inputs,
-    heading_untrusted,
+    untrusted_headings,
 )
 from ..method.corrector.labels import corrector_labels
 from ..method.corrector.train import SHARD_SCHEMA, ShardError, read_shard
@@ -306,8 +306,7 @@ def _finish_sequence(cfg: SynthConfig, rng: np.random.Generator, rec, scene, cli
                          cfg.naive_walk_deg_per_sqrt_s)
         readings = apply_yaw_walk(readings, walk)
     R_SB = rec.extras.get("calib_R_SB")
-    missing = readings.extras.get("mag_missing")
-    untrusted = None if missing is None else heading_untrusted(missing)
+    untrusted = untrusted_headings(readings.extras, readings.num_frames)
     feats = corrector_inputs(bone_orientations(readings.R_GS, R_SB), readings.acc_G, untrusted,
                              cfg.feature_set)
     labels = corrector_labels(readings.R_GS, rec.truth["true_R_WS"], rec.earth_field_W)

@@ -6,11 +6,11 @@ files without the key are set 1):
 - **set 1** (63 numbers, the paper's; also the built-in poser's input): the table below;
 - **set 2** (68 numbers, the shipped corrector since 15 Dec 2026): set 1, then one
   "heading untrusted" bit per leaf (``[63:68]``, 1.0 / 0.0, leaf order ``LEAF_INDICES``). A leaf
-  whose heading the base filter never anchored to its magnetometer (a dead magnetometer: see
-  :func:`heading_untrusted`) has an arbitrary yaw, so its relative orientation and relative
-  acceleration (its 3 + 9 numbers of set 1) say nothing; they are set to 0 and its bit to 1,
-  and the network, trained with such leaves, ignores them. The features of the other leaves do
-  not depend on an untrusted leaf's readings at all.
+  whose heading the base filter never referenced to a field (a dead magnetometer: the base's
+  ``heading_known`` False, :func:`untrusted_headings`) has an arbitrary yaw, so its relative
+  orientation and relative acceleration (its 3 + 9 numbers of set 1) say nothing; they are set
+  to 0 and its bit to 1, and the network, trained with such leaves, ignores them. The features
+  of the other leaves do not depend on an untrusted leaf's readings at all.
 
 For each frame, with the root's orientation ``R_GR`` (root bone or sensor frame to G):
 
@@ -101,6 +101,23 @@ def heading_untrusted(mag_missing: np.ndarray) -> np.ndarray:
     if m.ndim != 2 or m.shape[1] != NUM_IMUS:
         raise ValueError(f"mag_missing has shape {m.shape}, expected (T, {NUM_IMUS})")
     return ~np.logical_or.accumulate(~m, axis=0)
+
+
+def untrusted_headings(extras: dict, num_frames: int) -> np.ndarray:
+    """(T, 6) bool heading untrusted from a Readings' extras: ``~heading_known`` (the base
+    filter's own record: False from a start without a field until the first allowed one) when
+    present, else :func:`heading_untrusted` of ``mag_missing``, else all trusted."""
+    known = extras.get("heading_known")
+    if known is not None:
+        k = np.asarray(known, bool)
+        if k.shape != (num_frames, NUM_IMUS):
+            raise ValueError(f"heading_known has shape {k.shape}, expected "
+                             f"({num_frames}, {NUM_IMUS})")
+        return ~k
+    missing = extras.get("mag_missing")
+    if missing is not None:
+        return heading_untrusted(np.asarray(missing, bool))
+    return np.zeros((num_frames, NUM_IMUS), bool)
 
 
 def corrector_inputs(R_GB: np.ndarray, acc_G: np.ndarray, untrusted: np.ndarray | None = None,

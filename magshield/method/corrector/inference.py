@@ -14,8 +14,9 @@
   :mod:`.kernels`, when the network takes the layout they compute; numpy otherwise).
 - :func:`correct_readings` is the batch version on a :class:`~magshield.readings.Readings`.
 
-**Untrusted headings** (a dead magnetometer: an IMU that has had no magnetometer sample since
-the start, :func:`~.features.heading_untrusted`). Such an IMU's yaw is arbitrary, so (1) it is
+**Untrusted headings** (a dead magnetometer: an IMU whose heading the base filter has not
+referenced to a field since the start, its ``heading_known`` False;
+:func:`~.features.untrusted_headings`). Such an IMU's yaw is arbitrary, so (1) it is
 left out of the "any IMU disturbed" signal that drives the weight (it is missing data, not a
 disturbance), (2) its leaf gets no correction (``Delta`` 0: the network has no label for it),
 (3) with feature set 2 the network is told (its bit) and does not see that leaf's readings, and
@@ -38,7 +39,7 @@ from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES, ROOT_INDEX
 from ...readings import Readings
 from ..lstm_kernel import WEIGHT_DTYPES, FastLSTM, make_lstm
 from . import kernels as _kernels
-from .features import bone_orientations, corrector_inputs, heading_untrusted
+from .features import bone_orientations, corrector_inputs, untrusted_headings
 from .model import CheckpointError, YawCorrectorNet, load_checkpoint
 from .weight import WeightSchedule, any_disturbed, apply_yaw_correction, corrector_weight
 
@@ -290,8 +291,8 @@ def correct_readings(
     Frames that are not usable (``readings.extras["valid"]`` False on any IMU, or non-finite
     features) never enter the LSTM: it runs over the usable frames only, and the unusable ones
     hold the last usable correction and weight; the five leaves are marked not ``valid`` there.
-    Headings are untrusted (module text) from ``readings.extras["mag_missing"]`` (T, 6), which
-    :func:`~magshield.method.pipeline.run_method` always sets (none when absent).
+    Headings are untrusted (module text) where ``readings.extras["heading_known"]`` (T, 6) is
+    False (every method's Readings carry it; without it, from ``mag_missing``; else none).
     The result carries ``yaw_correction`` (T, 5) = ``w * Delta`` applied to the leaves (rad),
     ``delta`` (T, 5) the prediction (0 on untrusted leaves), ``weight`` (T,),
     ``corrector_usable`` (T,) bool and ``heading_untrusted`` (T, 6) bool.
@@ -307,9 +308,7 @@ def correct_readings(
     else:
         R_GB = np.asarray(readings.R_GS, float)
     T = readings.num_frames
-    missing = readings.extras.get("mag_missing")
-    untrusted = (np.zeros((T, NUM_IMUS), bool) if missing is None
-                 else heading_untrusted(np.asarray(missing, bool)))
+    untrusted = untrusted_headings(readings.extras, T)
     feats = corrector_inputs(R_GB, readings.acc_G, untrusted, corrector.config.feature_set)
     valid_in = readings.extras.get("valid")
     usable = np.isfinite(feats).all(axis=1)
