@@ -233,6 +233,10 @@ _ZERO = (0,) * 10
 #: (walking: 0.1 s fore-aft).
 LAT_SMOOTH_S: float = 0.02
 JOG_SMOOTH_S: float = 0.06
+#: Jogging's extra lift of the body in each flight phase, m: shank and pelvis vertical specific
+#: force within the CMU jogs' range (bench/bench_motion.py --kind jog; 0.05 gave the shanks
+#: 12.4 m/s^2 RMS against CMU's 8.8 - 13.2). The jog clip's default and the session's jogs.
+JOG_FLIGHT_M: float = 0.04
 WALK = GaitStyle()
 JOG = GaitStyle(hip=(25, 18, 5, -10, -18, -12, 5, 25, 35, 32),
                 knee=(15, 35, 30, 18, 20, 45, 85, 100, 70, 30),
@@ -393,7 +397,7 @@ class JogParams(ClipParams):
     straight_s: float = 1.6
     turn_s: float = 2.2  #: each 180 deg turn of the oval track, s
     pattern: tuple[int, ...] = (1, 1, -1, -1)
-    flight_m: float = 0.05  #: extra lift of the body in each flight phase, m
+    flight_m: float = JOG_FLIGHT_M  #: extra lift of the body in each flight phase, m
 
 
 @dataclass
@@ -519,8 +523,15 @@ def _finish(name: str, fr: _Frame, par: dict[str, np.ndarray], psi: np.ndarray, 
 
 #: Trunk length from the pelvis to the head, for :func:`stabilise_trunk`, m.
 TRUNK_M: float = 0.65
-#: Fraction of the pelvis' stride oscillation the trunk absorbs in gait clips.
+#: Fraction of the pelvis' stride oscillation the trunk absorbs in gait clips (nominal: the
+#: bend is spread over three spine joints and the neck turns the head back, so the head moves
+#: about half of ``TRUNK_M`` x the angle and 0.65 takes roughly a third of the pelvis' motion
+#: off the head; walking against CMU is matched with it).
 HEAD_STEADY: float = 0.65
+#: The same for jogging, nominal (about 55 % off the head): runners hold the head steadier;
+#: with 0.65 the jogging head's fore-aft specific force was 2.75 m/s^2 RMS against CMU's
+#: 1.2 - 1.6 (bench/bench_motion.py --kind jog), with 1.3 it is about 2.
+JOG_HEAD_STEADY: float = 1.3
 
 
 def stabilise_trunk(par: dict[str, np.ndarray], trans: np.ndarray, psi: np.ndarray, fps: float,
@@ -608,7 +619,7 @@ def build_jog(fr: _Frame, p: JogParams, seed: int) -> MotionClip:
     # values (~6 m/s^2 median) at the price of up to ~8 cm stance-foot slip.
     air = p.flight_m * fr.act * (bump(phase, 0.44, 6.0) + bump(phase, 0.94, 6.0))
     return _finish("jog", fr, par, psi, air_m=air, seed=seed, smooth_xy_s=JOG_SMOOTH_S,
-                   smooth_lat_s=JOG_SMOOTH_S, stabilise=HEAD_STEADY,
+                   smooth_lat_s=JOG_SMOOTH_S, stabilise=JOG_HEAD_STEADY,
                    info={"speed_mps": p.speed_mps, "stride_hz": f, "stride_scale": scale})
 
 

@@ -49,6 +49,8 @@ from .procedural import (
     _SIT_RISE,
     HEAD_STEADY,
     JOG,
+    JOG_FLIGHT_M,
+    JOG_HEAD_STEADY,
     LAT_SMOOTH_S,
     STANDING,
     STEP_ON_SPOT,
@@ -594,7 +596,8 @@ def build_session(fr: _Frame, p: SessionParams, seed: int) -> MotionClip:
                 par[k] = cur
             cur[sl] += v - base
         if kind == "jog":
-            air[sl] = 0.05 * a[sl] * (bump(phase[sl], 0.44, 6.0) + bump(phase[sl], 0.94, 6.0))
+            air[sl] = JOG_FLIGHT_M * a[sl] * (bump(phase[sl], 0.44, 6.0)
+                                              + bump(phase[sl], 0.94, 6.0))
     gait = np.clip(amp["walk"] + amp["jog"] + amp["turn"], 0.0, 1.0)
     _standing_layer(t, fr.act, gait, sit_w, par, rng)
 
@@ -626,7 +629,8 @@ def build_session(fr: _Frame, p: SessionParams, seed: int) -> MotionClip:
     C[prev:] = c_cur
     tr[:, :2] += C
     # the trunk absorbs the pelvis' stride oscillation while walking / jogging (feet unchanged)
-    stabilise_trunk(par, tr, psi, fps, HEAD_STEADY * gait)
+    stabilise_trunk(par, tr, psi, fps, HEAD_STEADY * np.clip(amp["walk"] + amp["turn"], 0, 1)
+                    + JOG_HEAD_STEADY * np.clip(amp["jog"], 0, 1))
     Q, q_pel = body_pose(par, T)
     Q[:, 0] = root_quat(psi, q_pel)
     sched = [[s.kind, round(float(s.t0), 3), round(float(s.t1), 3), s.label] for s in segs]
