@@ -15,6 +15,11 @@ The verdict per figure: ``ok`` inside [0.7 min, 1.3 max], ``LOW`` / ``HIGH`` out
     python bench/bench_motion.py               # all kinds
     python bench/bench_motion.py --kind walk   # one kind
     python bench/bench_motion.py --session 120 # also the walking parts of a 120 s session
+
+Turning: the CMU data hold no turning walk. ``turn`` compares walk_turns with a basketball
+dribble with 90 deg turns (06_10) and forward jumps that turn round (01_01); ``turn90`` is the
+like-for-like check: a procedural clip doing what 06_10 does against 06_10 alone (its dribbling
+right forearm printed, not counted).
 """
 
 from __future__ import annotations
@@ -42,7 +47,22 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "jog": (("jog_straight",), ("02_03_run_jog", "09_01_run")),
     "turn": (("walk_turns",), ("06_10_basketball_forward_dribble_90deg_left_turns",
                                "01_01_playground_forward_jumps_turn_around")),
+    # Like for like: what 06_10 does (four 90 deg left turns of ~1.3 s, ~0.3 s between them,
+    # 1.2 steps/s, hardly any forward travel: median pelvis speed 0.08 m/s) as a procedural
+    # turning walk, against 06_10 alone. Its subject dribbles a ball with the right hand, which
+    # no walking clip does: the right forearm's figures are printed but left out of the count.
+    "turn90": (("walk_turns_90left",), ("06_10_basketball_forward_dribble_90deg_left_turns",)),
 }
+#: Procedural stand-ins: name -> (clip, parameters).
+STAND_INS: dict[str, tuple[str, dict]] = {
+    "jog_straight": ("jog", {"pattern": ()}),  # the CMU runs are straight: no oval track turns
+    "walk_turns_90left": ("walk_turns", {"pattern": (1,), "turn_deg": 90.0, "turn_s": 1.3,
+                                         "straight_s": 0.3, "turn_jitter_deg": 0.0,
+                                         "speed_mps": 0.3, "stride_hz": 0.6,
+                                         "duration_s": 14.0}),
+}
+#: (kind, IMU) pairs printed but not counted (see KINDS).
+NOT_COUNTED = {("turn90", "rarm")}
 AXES = ("fwd", "lat", "vert")
 
 
@@ -74,10 +94,13 @@ def run_procedural(name: str, seed: int, duration: float | None):
     from magshield.sim.clips import make_clip
     from magshield.sim.simulate import simulate
 
-    kw = {}
-    if name == "jog_straight":  # the CMU runs are straight: no turns of the jog's oval track
-        name, kw = "jog", {"pattern": ()}
-    clip = make_clip(name, seed=seed, duration_s=duration, **kw)
+    kw: dict = {}
+    if name in STAND_INS:
+        name, kw = STAND_INS[name]
+        kw = dict(kw)
+    if duration is not None:
+        kw["duration_s"] = duration
+    clip = make_clip(name, seed=seed, **kw)
     p = clip.meta["params"]
     t0 = p["still_s"] + p["ramp_s"] + 1.0
     t1 = p["duration_s"] - p["still_s"] - p["ramp_s"] - 1.0
@@ -118,6 +141,7 @@ def main() -> None:
     if not CMU_DIR.is_dir():
         raise SystemExit(f"no CMU data at {CMU_DIR}")
     n_ok = n_all = 0
+    n_kind: dict[str, tuple[int, int]] = {}
     for kind in args.kind or list(KINDS):
         procs, cmus = KINDS[kind]
         cmu = {s: run_cmu(s) for s in cmus if (CMU_DIR / f"{s}.bvh").is_file()}
@@ -142,13 +166,16 @@ def main() -> None:
                         v = rows[n][q][i, a]
                         ok = 0.7 * lo <= v <= 1.3 * hi
                         verdict = "ok" if ok else ("LOW" if v < 0.7 * lo else "HIGH")
-                        if n in procs:
+                        if n in procs and (kind, imu) not in NOT_COUNTED:
                             n_ok += ok
                             n_all += 1
+                            n_kind[kind] = (n_kind.get(kind, (0, 0))[0] + ok,
+                                            n_kind.get(kind, (0, 0))[1] + 1)
                         cells.append(f"{v:8.2f} {verdict:>5s}")
                     print(f"  {imu:5s} {ax:4s} " + " ".join(f"{c:>14s}" for c in cells)
                           + f" {lo:6.2f}..{hi:<6.2f}")
-    print(f"\nprocedural figures within +-30 % of the CMU range: {n_ok} of {n_all}")
+    print("\nper kind: " + ", ".join(f"{k} {a} of {b}" for k, (a, b) in n_kind.items()))
+    print(f"procedural figures within +-30 % of the CMU range: {n_ok} of {n_all}")
 
 
 if __name__ == "__main__":
