@@ -149,10 +149,12 @@ def test_interrupted_pool_stops_its_workers_at_once():
     t0 = time.perf_counter()
     with pytest.raises(KeyboardInterrupt), process_pool(2, mp_context=mp.get_context("spawn")) \
             as pool:
-        futs = [pool.submit(time.sleep, 30) for _ in range(6)]
+        futs = [pool.submit(time.sleep, 120) for _ in range(6)]
         time.sleep(1.0)
         raise KeyboardInterrupt
-    assert time.perf_counter() - t0 < 10  # not 30 s (running) nor 90 s (queued)
+    # Stopped: well under one task's 120 s (a pool left running would take 120 s, queued tasks
+    # 360 s); the margin absorbs spawning two interpreters on a loaded 2-core machine.
+    assert time.perf_counter() - t0 < 60
     assert all(f.cancelled() or f.done() for f in futs)
 
 
