@@ -47,6 +47,43 @@ def test_shards_manifest_and_contents(first_run):
     data = load_sequences(out)
     assert data.num_sequences == 3
     assert len({m["clip_key"] for m in data.meta}) == 3
+    # Room exits: recorded per sequence, counted per shard, the same on resume.
+    assert all("room_exit" in m for m in data.meta)
+    for e in manifest["shards"]:
+        metas = read_shard(shard_path(out, e["index"])).meta
+        assert e["room_exits"] == sum(1 for m in metas if m["room_exit"])
+
+
+def test_room_exit_line_counts_sequences():
+    from magshield.sim.synth import room_exit_line
+
+    shard = {"sequences": 4, "room_exits": 0}
+    assert room_exit_line({"shards": [shard, shard]}) is None
+    assert room_exit_line({"shards": [shard, {**shard, "room_exits": None}]}) is None  # unknown
+    line = room_exit_line({"shards": [shard, {"sequences": 4, "room_exits": 3}]})
+    assert line.startswith("3 of 8 sequences left their room")
+
+
+def test_a_room_exit_in_synthesis_is_metadata_not_a_warning(monkeypatch, tmp_path):
+    import warnings
+
+    import magshield.sim.simulate as simmod
+    from magshield.sim.synth import build_shard
+
+    real = simmod.simulate
+
+    def leaving(*a, **kw):  # as if the body left the room: simulate() warns and says so in meta
+        rec = real(*a, **kw)
+        rec.meta.setdefault("room", {})["exit"] = {"imu": "head", "t_s": 1.0, "distance_m": 0.2}
+        warnings.warn("left the room", simmod.RoomExitWarning, stacklevel=2)
+        return rec
+
+    monkeypatch.setattr(simmod, "simulate", leaving)
+    cfg = SynthConfig.from_dict({**TINY, "num_shards": 1, "duration_s": 3.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", simmod.RoomExitWarning)
+        _, entry = build_shard(cfg, 0)
+    assert entry["room_exits"] == 1
 
 
 def test_same_seed_same_bytes_and_resume_without_duplicates(first_run, tmp_path):

@@ -60,7 +60,12 @@ from ..method.corrector.features import (
     untrusted_headings,
 )
 from ..method.corrector.labels import corrector_labels
-from ..method.corrector.train import SHARD_SCHEMA, ShardError, read_shard
+from ..method.corrector.train import (
+    SHARD_SCHEMA,
+    ShardError,
+    read_shard,
+    read_shard_meta,
+)
 from ..readings import Readings
 from ..rotations import rot_z
 from ..workers import process_pool, ray_map
@@ -268,15 +273,21 @@ def _simulate_in_a_room(cfg: SynthConfig, rng: np.random.Generator, scene_and_cl
                         clean, sensor, perturb, sim_seed):
     """Simulate; where a limb swings into a magnet (the path clearance holds for the pelvis, not
     the hands), draw another room from this sequence's own stream, so it stays seeded."""
+    import warnings
+
     from .fields import FieldError
-    from .simulate import simulate
+    from .simulate import RoomExitWarning, simulate
 
     room_tries = 0
     while True:
         scene, clip = scene_and_clip(room_seed, clean)
         try:
-            rec = simulate(clip, scene=scene, sensor=sensor, rate_hz=cfg.rate_hz, seed=sim_seed,
-                           perturb_placement=perturb, on_source="raise")
+            # A room exit is recorded in the sequence's metadata and summed up by synthesize(),
+            # not printed from inside a worker once per sequence.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RoomExitWarning)
+                rec = simulate(clip, scene=scene, sensor=sensor, rate_hz=cfg.rate_hz,
+                               seed=sim_seed, perturb_placement=perturb, on_source="raise")
             return rec, scene, clip, room_seed, room_tries
         except FieldError:
             room_tries += 1
@@ -324,6 +335,8 @@ def _finish_sequence(cfg: SynthConfig, rng: np.random.Generator, rec, scene, cli
         "sim_seed": sim_seed, "walk_seed": walk_seed, "room_redraws": room_tries,
         "frames": int(feats.shape[0]),
         "method": cfg.method,
+        # None, or how far and when the body left the room (simulate()'s room report)
+        "room_exit": (rec.meta.get("room") or {}).get("exit"),
         **({"dead_mag": [IMU_NAMES[i] for i in dead]} if dead else {}),
     }
     return arrays, meta
@@ -354,7 +367,24 @@ def build_shard(cfg: SynthConfig, index: int) -> tuple[dict[str, np.ndarray], di
     })
     seconds = time.perf_counter() - t0
     return out, {"index": index, "file": shard_path(Path("."), index).name,
-                 "frames": int(sum(lens)), "sequences": len(lens), "seconds": round(seconds, 3)}
+                 "frames": int(sum(lens)), "sequences": len(lens), "seconds": round(seconds, 3),
+                 "room_exits": _room_exits(metas)}
+
+
+def _room_exits(metas: list[dict[str, Any]]) -> int:
+    """How many of a shard's sequences left their room (``room_exit`` in their metadata)."""
+    return sum(1 for m in metas if m.get("room_exit"))
+
+
+def room_exit_line(manifest: dict[str, Any]) -> str | None:
+    """One line saying how many sequences left their room (None when none did, or unknown)."""
+    shards = manifest.get("shards", [])
+    counts = [e.get("room_exits") for e in shards]
+    if not counts or any(c is None for c in counts) or sum(counts) == 0:
+        return None
+    seqs = sum(int(e.get("sequences", 0)) for e in shards)
+    return (f"{sum(counts)} of {seqs} sequences left their room for a while (kept; each "
+            "shard's seq_meta says how far and when under 'room_exit')")
 
 
 def write_shard(out_dir: str | os.PathLike, index: int, arrays: dict[str, np.ndarray]) -> Path:
@@ -392,7 +422,8 @@ def _finished_entry(cfg: SynthConfig, out_dir: Path, index: int) -> dict[str, An
     except (ShardError, OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error):
         return None  # unreadable (truncated, corrupt) or foreign: make it again
     return {"index": index, "file": path.name, "frames": int(s.offsets[-1]),
-            "sequences": s.num_sequences, "seconds": None}
+            "sequences": s.num_sequences, "seconds": None,
+            "room_exits": _room_exits(read_shard_meta(path))}
 
 
 def _write_manifest(out_dir: Path, cfg: SynthConfig, entries: dict[int, dict], t_wall: float,

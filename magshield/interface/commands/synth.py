@@ -85,7 +85,7 @@ def build_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from magshield.interface.outputs import prepare_outputs
-    from magshield.sim.synth import SynthError, estimate_line, synthesize
+    from magshield.sim.synth import SynthError, estimate_line, room_exit_line, synthesize
 
     prepare_outputs("synth", folders=[("--out", args.out)], inputs=[args.config])
     try:
@@ -103,4 +103,7 @@ def run(args: argparse.Namespace) -> int:
                            "time)" if fps else ""))
     if fps:
         print("this job: " + estimate_line(cfg, fps, args.workers))
+    exits = room_exit_line(manifest)
+    if exits:
+        print(f"magshield synth: note: {exits}", file=sys.stderr)
     return 0 if manifest["complete"] else 1
