@@ -206,8 +206,9 @@ class GaitStyle:
     sh_elev: float = 8.0
     pelvis_yaw: float = 4.0
     #: pelvic obliquity, deg: the pelvis drops on the swing side, once per stride (about the
-    #: stance hip: the legs keep their frontal angle, so the stance foot does not move)
-    pelvis_roll: float = 3.0
+    #: stance hip: the legs keep their frontal angle, so the stance foot does not move; 3.3:
+    #: the pelvis roll rate of a session's walks within CMU walking's range, bench_motion.py)
+    pelvis_roll: float = 3.3
     trunk_lean: float = 3.0
     progressive: bool = True
     lift: float = 0.0  # on-the-spot hip lift, deg
