@@ -136,3 +136,21 @@ def test_a_magnetometer_dead_from_the_start_has_no_heading(rec):
         assert not known[:500, 4].any() and known[500:, 4].all(), method
         # The first field sets the heading (before it, the yaw was a convention).
         assert e_head[550:].max() < 10.0, (method, e_head[550:].max())
+
+
+def test_on_the_vqf_base_a_gap_restarts_the_fusion(rec):
+    """VQF has no covariance to grow: held across a 2 s hole it lost ~48 deg (bench_gaps'
+    walk); on the VQF base run_method restarts detector + base per segment."""
+    from magshield.method.gaps import run_across_gaps
+    from magshield.method.pipeline import _resolved_pose_source
+
+    gap = rec.take(np.r_[0:600, 800:rec.num_frames])
+    for method in ("baseline", "detector"):
+        rd = run_method(gap, method, params={"base": "vqf"})
+        seg = run_across_gaps(METHODS_FN[method], gap.raw(), resolve=_resolved_pose_source,
+                              segments=True, params={"base": "vqf"})
+        np.testing.assert_array_equal(rd.R_GS, seg.R_GS)
+        assert not rd.extras["valid"][600].any()
+        # fused in one piece (the base restarts at the hole by itself): a fresh start there too
+        one = METHODS_FN[method](gap.raw(), params={"base": "vqf"}, pose_source=None)
+        np.testing.assert_allclose(one.R_GS[600], seg.R_GS[600], atol=1e-9)

@@ -425,6 +425,14 @@ class VQFBase:
         return np.zeros((*self.batch_shape, 3))
 
 
+def _restarted(params: Any, bshape: tuple[int, ...], Ts: float | None) -> VQFBase:
+    """A fresh VQFBase after a hole in the input: it starts again from the samples after it, as
+    at a start. VQF has no covariance to grow: holding its state across a 2 s hole measured
+    48 deg heading RMSE against 7.6 restarted (bench_gaps' walk, office seeds 0-2), and keeping
+    its gyro-bias estimate changed nothing (7.61 against 7.64)."""
+    return VQFBase(params, bshape, None, Ts=Ts)
+
+
 def _has_field(m: np.ndarray) -> np.ndarray:
     """(N,) bool: the (N, 3) magnetometer samples are a field (finite, not ~zero)."""
     with np.errstate(invalid="ignore"):
@@ -443,9 +451,9 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
     (..., T, M) bool, None, or ``f(frame_index, filter) -> (..., M) bool`` called before each
     frame, or an ESKF :class:`~magshield.method.eskf.FlagsHook` (its ``flags_in`` for frame 0,
     its Python ``fallback`` after). Ts: VQF's sampling time (default: the median interval of t).
-    gaps: (K,) indices of the frames after a hole in ``t`` (or None): VQF has no covariance to
-    grow, so its state is held across the hole (the frame after it is one ``Ts`` step, not the
-    hole's length of repeats of one gyro sample).
+    gaps: (K,) indices of the frames after a hole in ``t`` (or None): VQF restarts there, as at
+    a start (:func:`_restarted`); the frame after the hole is the new start (TRIAD), not the
+    hole's length of repeats of one gyro sample.
     Returns ``R_GS`` (..., T, M, 3, 3), ``b_acc``, ``b_gyr`` (..., T, M, 3), ``mag_used``,
     ``valid``, ``mag_allowed`` (the permission each frame ran with), ``heading_known`` (VQF has
     had a field: :attr:`VQFBase.heading_known`) (..., T, M) bool.
@@ -527,13 +535,11 @@ def vqf_base_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | Non
                 mag_allowed(k, filt) if mag_allowed is not None else None)
             if allowed is not None and gate is None:
                 out_al[k] = np.asarray(allowed, bool).reshape(N)
-            held = k in gap_set and filt.Ts is not None and k > 0
+            if k in gap_set and k > 0:
+                filt = _restarted(params, bshape, Ts)
             out_R[k] = filt.step(A[k].reshape(*bshape, 3), G[k].reshape(*bshape, 3),
-                                 None if Mg is None else Mg[k].reshape(*bshape, 3),
-                                 None if held else float(t[k]), dt=filt.Ts if held else None,
+                                 None if Mg is None else Mg[k].reshape(*bshape, 3), float(t[k]),
                                  mag_allowed=allowed).reshape(N, 3, 3)
-            if held:
-                filt.t_last = float(t[k])
             out_bg[k] = filt.b_gyr.reshape(N, 3)
             out_mu[k] = filt.last_mag_used
             out_v[k] = filt.last_valid

@@ -8,7 +8,7 @@ No filter integrates one gyro sample across a hole. The fusion methods (``baseli
 corrector running on across the hole; registered with ``bridges_gaps``) carry their state
 across it: the ESKF keeps its biases and covariance and re-estimates the orientation from the
 ``gap_window_s`` (1 s) after the hole (:func:`magshield.method.eskf.bridge_gap`; batch runs
-look that far ahead there), the VQF base holds its state. Every other method (the peers VQF
+look that far ahead there); on the VQF base they restart. Every other method (the peers VQF
 and Madgwick, which assume a constant rate) restarts: the stream is cut into segments and the
 method runs on each from its own initial state. The first frame after each gap is flagged:
 ``valid`` False, and ``extras["gap_before_s"]`` (T,) holds the length of the hole before each

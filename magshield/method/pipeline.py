@@ -282,7 +282,7 @@ def fuse_arrays(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray, t: np.n
     ``detector_flag``, ``heading_known`` (..., T, 6) bool. Same numbers as stepping a
     :class:`FusionStream` (same detector and step code). gaps: (K,) frames after holes in ``t``
     (:func:`magshield.method.gaps.gap_starts`): the base carries its state across each
-    (:func:`magshield.method.eskf.bridge_gap`; the VQF base holds it).
+    (:func:`magshield.method.eskf.bridge_gap`; the VQF base restarts there).
     """
     if base_params is None:
         base_params = eskf_params if eskf_params is not None else base_params_from(None)
@@ -490,7 +490,7 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
     def run(rec: Recording, *, pose_source: Any = None, **kw: Any) -> Readings:
         return run_across_gaps(METHODS[method], rec, pose_source=pose_source,
                                resolve=_resolved_pose_source,
-                               segments=method not in BRIDGES_GAPS, **kw)
+                               segments=not _bridges(method, kw.get("params")), **kw)
 
     keep = repeated_sample_map(raw.t)
     if keep is None:
@@ -504,6 +504,24 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
                                           calib_R_SB=R_SB, calib_p_B=p_B).take(unique)
     out = run(raw.take(unique), pose_source=pose_source, **kw)
     return expand_readings(out, np.searchsorted(unique, keep), raw.t)
+
+
+def _bridges(method: str, params: Mapping[str, Any] | None) -> bool:
+    """The method carries its state across timestamp gaps itself: a fusion method on the ESKF.
+
+    On the VQF base the whole detector + base is restarted per segment instead (it restarts at
+    a hole anyway, and run in one piece the pose-aware detector decides the first frame after
+    the hole from the bones before it: 8.5 against 6.7 deg on the held-out kitchen walks)."""
+    if method not in BRIDGES_GAPS:
+        return False
+    p = {k: v for k, v in dict(params or {}).items() if k not in ("corrector", "init_s")}
+    if p.get("base") == "vqf" or ("vqf" in p and "base" not in p):
+        return False
+    try:
+        base, _ = split_params(p, 1)
+    except ValueError:
+        return True  # the method itself names the bad parameter
+    return base_kind(base) == "eskf"
 
 
 def _resolved_pose_source(pose_source: Any, rec: Recording) -> Any:
