@@ -11,6 +11,14 @@
   :func:`_gate_hook` (precomputed flags ``flags_in[k]``); the pose-aware detector compiles its
   own with :func:`compile_flags_hook` (see :mod:`magshield.method.pose_source`).
 
+Exact skips (the same numbers as computing them): an update whose gain is exactly zero (the
+gravity gate closed, the magnetometer not used) is skipped; terms that are products with an
+exact zero (H's zero diagonal, the bias columns of a rest-only gain, the zero part of the yaw-only
+magnetic gain) are left out of their sums. For a finite state this changes no bit (a sum that
+starts at +0.0 and an update ``x -= +-0`` keep their value, and P and the biases are never -0);
+a non-finite state (not reached from finite inputs) would no longer be spread by a closed update.
+The step's scratch arrays are allocated once per time loop (:func:`_scratch_source`).
+
 Everything is built on first use (:func:`get`; importing numba costs ~0.3 s), cached on disk,
 and absent without numba or with ``MAGSHIELD_ESKF_NUMPY=1`` (then the numpy reference runs).
 The hook is passed as a typed first-class function (``numba.types.FunctionType``): that keeps
@@ -61,12 +69,28 @@ HOOK_SIGNATURE_DOC = (
 _YAW_MASK_T = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
 
 
+def _scratch_source():
+    """The step's scratch arrays (allocated once per time loop, not per frame)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 9)), np.empty((3, 6)),
+            np.empty((3, 9)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 9)),
+            np.empty((9, 3)), np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty(3),
+            np.empty(3), np.empty(3), np.empty(3), np.empty(3))
+
+
 def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, allowed, use,
                  mag_used, prm):
     """One frame for N IMUs, one IMU at a time, operation for operation as
     :func:`.reference.core_numpy` (see there): predict, windowed scores, zero-rate update,
     gravity update, magnetic update. prm: the packed parameters (:func:`.params.pack`);
     use (N, 3) bool: acc, gyr, mag usable; mem (N, 3, W + 1) the scores' memory."""
+    _step_core(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, allowed, use,
+               mag_used, prm, _scratch())
+
+
+def _step_core_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, allowed,
+                      use, mag_used, prm, scratch):
+    """:func:`_step_source` on given scratch arrays (:func:`_scratch_source`)."""
+    Rn, E, M, H, HP, S, adj, Kt, T1, dx, c, Km, u, v, r, h, dev, score = scratch
     n = acc.shape[0]
     g, eps_acc, var_acc, var_mag = prm[IX_G], prm[IX_EPS_ACC], prm[IX_VAR_ACC], prm[IX_VAR_MAG]
     chi2, q_g, q_ba, q_bg = prm[IX_CHI2], prm[IX_Q_G], prm[IX_Q_BA], prm[IX_Q_BG]
@@ -78,24 +102,6 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
     rest_acc = prm[IX_REST_ACC] > 0.5
     bias_rest = prm[IX_BIAS_REST] > 0.5
     mag_bias = int(prm[IX_MAG_BIAS])
-    Rn = np.empty((3, 3))
-    E = np.empty((3, 3))
-    M = np.empty((3, 9))
-    H = np.empty((3, 6))
-    HP = np.empty((3, 9))
-    S = np.empty((3, 3))
-    adj = np.empty((3, 3))
-    Kt = np.empty((3, 9))
-    T1 = np.empty((9, 3))
-    dx = np.empty(9)
-    c = np.empty(9)
-    Km = np.empty(9)
-    u = np.empty(9)
-    v = np.empty(3)
-    r = np.empty(3)
-    h = np.empty(3)
-    dev = np.empty(3)
-    score = np.empty(3)
     for k in range(n):
         d = dt[k]
         # -- predict: R <- R Exp((w - b) dt)
@@ -146,7 +152,9 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
         for s_ in range(3):
             cnt = mem[k, s_, W]
             if use[k, s_]:
-                mem[k, s_, int(cnt % fW)] = dev[s_]
+                # ring slot cnt mod W (cnt: a whole count >= 0, far below 2^52: exact; a
+                # library fmod costs ~10 ns)
+                mem[k, s_, int(cnt - np.floor(cnt / fW) * fW)] = dev[s_]
                 cnt += 1.0
                 mem[k, s_, W] = cnt
             tot = 0.0
@@ -195,88 +203,107 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
             for i in range(9):
                 for j in range(9):
                     P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
-        # -- gravity observation
+        # -- gravity observation. A closed gate (gate == 0) gives a zero gain: dx = 0, the
+        # retraction is the identity and P -= 0, so the whole update is skipped (the same numbers
+        # for a finite state; see the module docstring on exact skips).
         dev_g = abs(np.sqrt(a0 * a0 + a1 * a1 + a2 * a2) - g)
         if window:
             gate = 1.0 if (use[k, 0] and score[0] < 1.0) else 0.0
         else:
             gate = 1.0 if (use[k, 0] and dev_g < eps_acc) else 0.0
-        wb0, wb1, wb2 = w0 - b_gyr[k, 0], w1 - b_gyr[k, 1], w2 - b_gyr[k, 2]
-        rate = np.sqrt(wb0 * wb0 + wb1 * wb1 + wb2 * wb2)
-        td, tr = k_dev * dev_g, k_rate * rate
-        var_a = var_acc + td * td + tr * tr
-        if window:
-            var_a = var_a * np.exp(infl * min(score[0], 1.0))
-        e0, e1, e2 = a0 - b_acc[k, 0], a1 - b_acc[k, 1], a2 - b_acc[k, 2]
-        for i in range(3):
-            v[i] = Rn[i, 0] * e0 + Rn[i, 1] * e1 + Rn[i, 2] * e2
-        # H = [skew(-v), -R]
-        H[0, 0], H[0, 1], H[0, 2] = 0.0, v[2], -v[1]
-        H[1, 0], H[1, 1], H[1, 2] = -v[2], 0.0, v[0]
-        H[2, 0], H[2, 1], H[2, 2] = v[1], -v[0], 0.0
-        for i in range(3):
-            for j in range(3):
-                H[i, 3 + j] = -Rn[i, j]
-        for i in range(3):
-            for j in range(9):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += H[i, m] * P[k, m, j]
-                HP[i, j] = acc_
-        for i in range(3):
-            for j in range(3):
-                acc_ = 0.0
-                for m in range(6):
-                    acc_ += HP[i, m] * H[j, m]
-                S[i, j] = acc_
-            S[i, i] += var_a
-        r[0], r[1], r[2] = -v[0], -v[1], g - v[2]
-        for i in range(3):
-            for j in range(3):
-                adj[i, j] = S[(j + 1) % 3, (i + 1) % 3] * S[(j + 2) % 3, (i + 2) % 3] \
-                    - S[(j + 1) % 3, (i + 2) % 3] * S[(j + 2) % 3, (i + 1) % 3]
-        det = S[0, 0] * adj[0, 0] + S[0, 1] * adj[1, 0] + S[0, 2] * adj[2, 0]
-        if chi2 > 0:
-            d2 = 0.0
+        if gate == 0.0:
             for i in range(3):
-                d2 += r[i] * (adj[i, 0] * r[0] + adj[i, 1] * r[1] + adj[i, 2] * r[2])
-            d2 /= det
-            gate = gate * np.sqrt(min(1.0, chi2 / max(d2, 1e-300)))
-        wd = gate / det
-        for i in range(3):
-            for j in range(9):
-                Kt[i, j] = (adj[i, 0] * wd) * HP[0, j] + (adj[i, 1] * wd) * HP[1, j] \
-                    + (adj[i, 2] * wd) * HP[2, j]
-        if consider:
-            for i in range(3):
-                for j in range(3, 9):
-                    Kt[i, j] = 0.0
-        for j in range(9):
-            dx[j] = r[0] * Kt[0, j] + r[1] * Kt[1, j] + r[2] * Kt[2, j]
-        # small-angle quaternion retraction
-        x0, x1, x2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
-        _q2r(1.0, x0, x1, x2, 1.0 + 0.25 * (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]), E)
-        for i in range(3):
-            for j in range(3):
-                R_out[k, i, j] = E[i, 0] * Rn[0, j] + E[i, 1] * Rn[1, j] + E[i, 2] * Rn[2, j]
-        for i in range(3):
-            b_acc[k, i] += dx[3 + i]
-            b_gyr[k, i] += dx[6 + i]
-        if consider:  # Joseph form: P -= K H P + (K H P)^T - K S K^T
-            for i in range(9):
-                for b in range(3):
-                    T1[i, b] = Kt[0, i] * S[0, b] + Kt[1, i] * S[1, b] + Kt[2, i] * S[2, b]
-            for i in range(9):
-                for j in range(9):
-                    khp = Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
-                    khpt = Kt[0, j] * HP[0, i] + Kt[1, j] * HP[1, i] + Kt[2, j] * HP[2, i]
-                    ksk = T1[i, 0] * Kt[0, j] + T1[i, 1] * Kt[1, j] + T1[i, 2] * Kt[2, j]
-                    P[k, i, j] -= (khp + khpt) - ksk
+                for j in range(3):
+                    R_out[k, i, j] = Rn[i, j]
         else:
-            for i in range(9):
+            wb0, wb1, wb2 = w0 - b_gyr[k, 0], w1 - b_gyr[k, 1], w2 - b_gyr[k, 2]
+            rate = np.sqrt(wb0 * wb0 + wb1 * wb1 + wb2 * wb2)
+            td, tr = k_dev * dev_g, k_rate * rate
+            var_a = var_acc + td * td + tr * tr
+            if window:
+                var_a = var_a * np.exp(infl * min(score[0], 1.0))
+            e0, e1, e2 = a0 - b_acc[k, 0], a1 - b_acc[k, 1], a2 - b_acc[k, 2]
+            for i in range(3):
+                v[i] = Rn[i, 0] * e0 + Rn[i, 1] * e1 + Rn[i, 2] * e2
+            # H = [skew(-v), -R]; its zero diagonal H[i, i] is left out of the sums below
+            H[0, 0], H[0, 1], H[0, 2] = 0.0, v[2], -v[1]
+            H[1, 0], H[1, 1], H[1, 2] = -v[2], 0.0, v[0]
+            H[2, 0], H[2, 1], H[2, 2] = v[1], -v[0], 0.0
+            for i in range(3):
+                for j in range(3):
+                    H[i, 3 + j] = -Rn[i, j]
+            for i in range(3):
                 for j in range(9):
-                    P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
-        # -- magnetic observation (yaw-only gain, Joseph form)
+                    acc_ = 0.0
+                    for m in range(6):
+                        if m != i:
+                            acc_ += H[i, m] * P[k, m, j]
+                    HP[i, j] = acc_
+            for i in range(3):
+                for j in range(3):
+                    acc_ = 0.0
+                    for m in range(6):
+                        if m != j:
+                            acc_ += HP[i, m] * H[j, m]
+                    S[i, j] = acc_
+                S[i, i] += var_a
+            r[0], r[1], r[2] = -v[0], -v[1], g - v[2]
+            for i in range(3):
+                for j in range(3):
+                    adj[i, j] = S[(j + 1) % 3, (i + 1) % 3] * S[(j + 2) % 3, (i + 2) % 3] \
+                        - S[(j + 1) % 3, (i + 2) % 3] * S[(j + 2) % 3, (i + 1) % 3]
+            det = S[0, 0] * adj[0, 0] + S[0, 1] * adj[1, 0] + S[0, 2] * adj[2, 0]
+            if chi2 > 0:
+                d2 = 0.0
+                for i in range(3):
+                    d2 += r[i] * (adj[i, 0] * r[0] + adj[i, 1] * r[1] + adj[i, 2] * r[2])
+                d2 /= det
+                gate = gate * np.sqrt(min(1.0, chi2 / max(d2, 1e-300)))
+            wd = gate / det
+            # consider (rest-only biases): the bias columns of the gain are zero, so only
+            # Kt[:, 0:3] is formed, the biases do not move and the Joseph form below keeps
+            # only its non-zero terms (the bias-bias block of P is untouched).
+            nk = 3 if consider else 9
+            for i in range(3):
+                for j in range(nk):
+                    Kt[i, j] = (adj[i, 0] * wd) * HP[0, j] + (adj[i, 1] * wd) * HP[1, j] \
+                        + (adj[i, 2] * wd) * HP[2, j]
+            for j in range(nk):
+                dx[j] = r[0] * Kt[0, j] + r[1] * Kt[1, j] + r[2] * Kt[2, j]
+            # small-angle quaternion retraction
+            x0, x1, x2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+            _q2r(1.0, x0, x1, x2, 1.0 + 0.25 * (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]),
+                 E)
+            for i in range(3):
+                for j in range(3):
+                    R_out[k, i, j] = E[i, 0] * Rn[0, j] + E[i, 1] * Rn[1, j] + E[i, 2] * Rn[2, j]
+            if consider:  # Joseph form: P -= K H P + (K H P)^T - K S K^T, K's rows 3..8 zero
+                for i in range(3):
+                    for b in range(3):
+                        T1[i, b] = Kt[0, i] * S[0, b] + Kt[1, i] * S[1, b] + Kt[2, i] * S[2, b]
+                for i in range(3):
+                    for j in range(3):
+                        khp = Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
+                        khpt = Kt[0, j] * HP[0, i] + Kt[1, j] * HP[1, i] + Kt[2, j] * HP[2, i]
+                        ksk = T1[i, 0] * Kt[0, j] + T1[i, 1] * Kt[1, j] + T1[i, 2] * Kt[2, j]
+                        P[k, i, j] -= (khp + khpt) - ksk
+                    for j in range(3, 9):
+                        P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] \
+                            + Kt[2, i] * HP[2, j]
+                for i in range(3, 9):
+                    for j in range(3):
+                        P[k, i, j] -= Kt[0, j] * HP[0, i] + Kt[1, j] * HP[1, i] \
+                            + Kt[2, j] * HP[2, i]
+            else:
+                for i in range(3):
+                    b_acc[k, i] += dx[3 + i]
+                    b_gyr[k, i] += dx[6 + i]
+                for i in range(9):
+                    for j in range(9):
+                        P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] \
+                            + Kt[2, i] * HP[2, j]
+        # -- magnetic observation (yaw-only gain, Joseph form); not used (um False): a zero
+        # gain, the update is skipped.
         um = False
         if has_mag:
             um = use[k, 2] and allowed[k]
@@ -287,6 +314,7 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
             n2 = R_out[k, 2, 0] * m0 + R_out[k, 2, 1] * m1 + R_out[k, 2, 2] * m2
             nh2 = n0 * n0 + n1 * n1
             um = um and nh2 > 1e-6
+        if um:
             psi = np.arctan2(n1, n0)
             inv = 1.0 / max(nh2, 1e-6)
             h[0], h[1], h[2] = n0 * (-n2 * inv), n1 * (-n2 * inv), 1.0
@@ -294,17 +322,16 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
                 c[i] = P[k, i, 0] * h[0] + P[k, i, 1] * h[1] + P[k, i, 2] * h[2]
             vm = var_mag * (np.exp(infl * min(score[2], 1.0)) if window else 1.0)
             s_ = c[0] * h[0] + c[1] * h[1] + c[2] * h[2] + vm * inv
-            f = (1.0 if um else 0.0) / s_
+            f = 1.0 / s_
             for i in range(9):
                 Km[i] = c[i] * (_YAW_MASK_T[i] * f)
-            if mag_bias == 0:  # vertical only: G's z in S is row 2 of R_GS
+            yaw_only = consider or mag_bias == 2  # Km's bias part is zero: only Km[2] != 0
+            if yaw_only:
+                Km[6], Km[7], Km[8] = 0.0, 0.0, 0.0
+            elif mag_bias == 0:  # vertical only: G's z in S is row 2 of R_GS
                 z0, z1, z2 = R_out[k, 2, 0], R_out[k, 2, 1], R_out[k, 2, 2]
                 dz = z0 * Km[6] + z1 * Km[7] + z2 * Km[8]
                 Km[6], Km[7], Km[8] = z0 * dz, z1 * dz, z2 * dz
-            elif mag_bias == 2:
-                Km[6], Km[7], Km[8] = 0.0, 0.0, 0.0
-            if consider:
-                Km[6], Km[7], Km[8] = 0.0, 0.0, 0.0
             for i in range(9):
                 u[i] = c[i] - (0.5 * s_) * Km[i]
             ang = -psi * Km[2]
@@ -313,11 +340,19 @@ def _step_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag, dt, 
                 r0, r1 = R_out[k, 0, j], R_out[k, 1, j]
                 R_out[k, 0, j] = cz * r0 - sz * r1
                 R_out[k, 1, j] = sz * r0 + cz * r1
-            for i in range(3):
-                b_gyr[k, i] -= Km[6 + i] * psi
-            for i in range(9):
+            if yaw_only:  # P -= Km u^T + u Km^T with Km = Km[2] e_2: row and column 2 only
+                k2 = Km[2]
                 for j in range(9):
-                    P[k, i, j] -= Km[i] * u[j] + u[i] * Km[j]
+                    if j != 2:
+                        P[k, 2, j] -= k2 * u[j]
+                        P[k, j, 2] -= u[j] * k2
+                P[k, 2, 2] -= k2 * u[2] + u[2] * k2
+            else:
+                for i in range(3):
+                    b_gyr[k, i] -= Km[6 + i] * psi
+                for i in range(9):
+                    for j in range(9):
+                        P[k, i, j] -= Km[i] * u[j] + u[i] * Km[j]
         mag_used[k] = um
 
 
@@ -371,6 +406,7 @@ def _loop_source(R0, b_acc, b_gyr, P, mem, A, G, Mg, has_mag, t, prm, hook, flag
     allowed = np.ones(N, np.bool_)
     use = np.ones((N, 3), np.bool_)
     used = np.empty(N, np.bool_)
+    scratch = _scratch()
     for k in range(1, T):
         R_in = out_R[k - 1] if k > 1 else R0
         hook(k, R_in, flags_in, fdata, idata, allowed)
@@ -378,8 +414,8 @@ def _loop_source(R0, b_acc, b_gyr, P, mem, A, G, Mg, has_mag, t, prm, hook, flag
             out_fl[k, i] = allowed[i]
         dts[:] = t[k] - t[k - 1]
         mk = Mg[k] if has_mag else Mg[0]
-        _step(R_in, out_R[k], b_acc, b_gyr, P, mem, A[k], G[k], mk, has_mag, dts, allowed, use,
-              used, prm)
+        _step_core(R_in, out_R[k], b_acc, b_gyr, P, mem, A[k], G[k], mk, has_mag, dts, allowed,
+                   use, used, prm, scratch)
         for i in range(N):
             out_mu[k, i] = used[i] if has_mag else False
         frames += 1
@@ -392,6 +428,8 @@ def _loop_source(R0, b_acc, b_gyr, P, mem, A, G, Mg, has_mag, t, prm, hook, flag
 
 _q2r = _q2r_source
 _step = _step_source
+_step_core = _step_core_source
+_scratch = _scratch_source
 _symmetrise = _symmetrise_source
 _BUILT: SimpleNamespace | None = None
 _TRIED = False
@@ -404,7 +442,7 @@ def _build() -> SimpleNamespace | None:
         from numba import types
     except ImportError:
         return None
-    global _q2r, _step, _symmetrise
+    global _q2r, _step, _step_core, _scratch, _symmetrise
     f8_1, f8_2, f8_3, f8_4 = (types.Array(types.float64, d, "C") for d in (1, 2, 3, 4))
     b1_1, b1_2 = (types.Array(types.boolean, d, "C") for d in (1, 2))
     i8_1 = types.Array(types.int64, 1, "C")
@@ -415,6 +453,8 @@ def _build() -> SimpleNamespace | None:
                            types.int64)
     _q2r = numba.njit(cache=True, inline="always")(_q2r_source)
     _symmetrise = numba.njit(cache=True)(_symmetrise_source)
+    _scratch = numba.njit(cache=True)(_scratch_source)
+    _step_core = numba.njit(cache=True)(_step_core_source)
     _step = numba.njit(cache=True)(_step_source)
     return SimpleNamespace(
         step=_step, symmetrise=_symmetrise, hook_sig=hook_sig,
