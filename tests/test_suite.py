@@ -87,7 +87,10 @@ def _tiny_suite(methods, seeds=(0,)):
 def test_cached_rerun_recomputes_nothing(tmp_path):
     from magshield.eval.suite import run_suite
 
-    suite = _tiny_suite(["baseline", "no_such_method"])
+    suite = _tiny_suite(["baseline"])
+    # A suite file naming an unknown method is refused at load (test_a_suite_is_checked_whole_
+    # at_load); one built in Python still runs, the method's rows skipped.
+    suite.methods = ["baseline", "no_such_method"]
     first = run_suite(suite, tmp_path, workers=1)
     assert first.stats["simulated"] == 2 and first.stats["methods_run"] == 2
     assert not first.errors
@@ -182,3 +185,23 @@ clips = ["{DEFAULT_CLIP}"]
     assert main(["bench", str(suite), "--list"]) == 0
     assert "office__" in capsys.readouterr().out
     assert main(["bench", "no_such_suite"]) == 2
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"methods": ["nope"]}, "'methods'"),  # ran every scenario, then failed with exit 1
+    ({"params": {"baseline": {"k": 99}}}, "[params.baseline]"),
+    ({"params": {"baseline": {"eskf": 3}}}, "[params.baseline]"),
+    ({"params": {"vqf": {"tauAcc": "x"}}}, "[params.vqf]"),
+    ({"params": {"detector": {"k": 3}}}, "does not run"),  # a table for a method not run
+    ({"scenario": [{"scene": "clean", "clip": "walk_turns", "sensor": "nope"}]}, "'sensor'"),
+    ({"scenario": [{"scene": "clean", "clip": "walk_turns", "duration_s": 1e9}]},
+     "'duration_s'"),
+])
+def test_a_suite_is_checked_whole_at_load(change, needle):
+    from magshield.eval.suite import SuiteError, parse_suite
+
+    d = {"name": "s", "methods": ["baseline", "vqf"],
+         "scenario": [{"scene": "clean", "clip": "walk_turns", "duration_s": 2.0}], **change}
+    with pytest.raises(SuiteError) as e:
+        parse_suite(d)
+    assert needle in str(e.value), str(e.value)

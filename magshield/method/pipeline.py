@@ -89,7 +89,7 @@ from .pose_source import (
 
 __all__ = [
     "METHODS", "BRIDGES_GAPS", "register_method", "run_method", "fuse", "fuse_arrays",
-    "FusionStream", "split_params", "calibration_of",
+    "FusionStream", "split_params", "calibration_of", "check_method_params",
 ]
 
 MethodFn = Callable[..., Readings]
@@ -504,6 +504,42 @@ def run_method(rec: Recording, method: str, *, params: Mapping[str, Any] | None 
                                           calib_R_SB=R_SB, calib_p_B=p_B).take(unique)
     out = run(raw.take(unique), pose_source=pose_source, **kw)
     return expand_readings(out, np.searchsorted(unique, keep), raw.t)
+
+
+def check_method_params(method: str, params: Mapping[str, Any] | None) -> None:
+    """Refuse an unknown method or bad parameters before any run (a suite checks every method
+    at load): the errors name the method, the key and the value. Methods registered from
+    outside are only checked for existence."""
+    if method not in METHODS:
+        raise ParamsError(f"unknown method {method!r}; available: {sorted(METHODS)}")
+    p = _table(params, f"params of method {method!r}")
+    spec = p.pop("pose_source", None)
+    if spec is not None and not isinstance(spec, str):
+        raise ParamsError(f"params of method {method!r}: key 'pose_source' must be a spec "
+                          f"string, got {spec!r}")
+    if method == "vqf":
+        from .peers import vqf_params
+
+        vqf_params(p)
+        return
+    if method == "madgwick":
+        unknown = sorted(set(p) - {"gain"})
+        g = p.get("gain", 0.041)
+        if unknown or isinstance(g, bool) or not isinstance(g, int | float) or not g >= 0:
+            raise ParamsError(f"params of method 'madgwick': expected only 'gain' (a number "
+                              f">= 0), got {dict(p)!r}")
+        return
+    if method not in BRIDGES_GAPS:
+        return
+    if "corrector" in p:
+        _table(p.pop("corrector"), f"params of method {method!r}: key 'corrector'")
+    if method == "gyro-only":
+        init_s = p.pop("init_s", GYRO_ONLY_INIT_S)
+        if (isinstance(init_s, bool) or not isinstance(init_s, int | float)
+                or not (np.isfinite(init_s) and init_s >= 0)):
+            raise ParamsError(f"gyro-only: parameter init_s must be a number >= 0 (s), got "
+                              f"{init_s!r}")
+    split_params(p, 1)
 
 
 def _bridges(method: str, params: Mapping[str, Any] | None) -> bool:

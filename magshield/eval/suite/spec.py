@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ...config import tomllib
-from ...constants import DEFAULT_RATE_HZ, MAX_RATE_HZ
+from ...constants import DEFAULT_RATE_HZ, MAX_CLIP_DURATION_S, MAX_RATE_HZ
 from ...errors import SuiteError
 from ...resources import SUITES_SUBDIR, shipped_dir
 from ..metrics import MetricsParams
@@ -162,6 +162,20 @@ def parse_suite(data: dict[str, Any], where: str = "suite", base: Path | None = 
     params = data.get("params", {})
     if not isinstance(params, dict) or not all(isinstance(v, dict) for v in params.values()):
         raise SuiteError(f"{where}: [params.METHOD] must be tables")
+    # Every method and its parameters checked now, not scenario by scenario at run time.
+    from ...errors import InputError
+    from ...method.pipeline import check_method_params
+
+    for m in methods:
+        try:
+            check_method_params(m, params.get(m))
+        except (InputError, ValueError) as e:
+            key = f"[params.{m}]" if m in params else "'methods'"
+            raise SuiteError(f"{where}: {key}: {e}") from None
+    extra = sorted(set(params) - set(methods))
+    if extra:
+        raise SuiteError(f"{where}: [params.METHOD] for method(s) {extra} the suite does not "
+                         f"run (key 'methods': {list(methods)})")
     metrics = dict(data.get("metrics", {}))
     try:
         MetricsParams.from_dict(metrics)
@@ -203,8 +217,19 @@ def _scenario(e: dict[str, Any], loc: str, base: Path) -> Scenario:
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
         raise SuiteError(f"{loc}: key 'seed' = {seed!r}: expected an integer 0 .. {2**32 - 1}")
     if dur is not None and (isinstance(dur, bool) or not isinstance(dur, int | float)
-                            or not 0 < dur < float("inf")):
-        raise SuiteError(f"{loc}: key 'duration_s' = {dur!r}: expected seconds > 0")
+                            or not 0 < dur <= MAX_CLIP_DURATION_S):
+        raise SuiteError(f"{loc}: key 'duration_s' = {dur!r}: expected seconds > 0 and at "
+                         f"most {MAX_CLIP_DURATION_S:g}")
+    sensor = e.get("sensor", "consumer")
+    if not isinstance(sensor, str) or not sensor:
+        raise SuiteError(f"{loc}: key 'sensor' must be a sensor preset or file, got {sensor!r}")
+    if Path(sensor).suffix not in (".toml", ".json"):
+        from ...sim.sensors import get_sensor_model
+
+        try:
+            get_sensor_model(sensor)
+        except ValueError as err:
+            raise SuiteError(f"{loc}: key 'sensor': {err}") from None
     try:
         return Scenario(
             scene=scene, clip=clip, sensor=str(e.get("sensor", "consumer")),
