@@ -17,7 +17,8 @@ exact zero (H's zero diagonal, the bias columns of a rest-only gain, the zero pa
 magnetic gain) are left out of their sums. For a finite state this changes no bit (a sum that
 starts at +0.0 and an update ``x -= +-0`` keep their value, and P and the biases are never -0);
 a non-finite state (not reached from finite inputs) would no longer be spread by a closed update.
-The step's scratch arrays are allocated once per time loop (:func:`_scratch_source`).
+The step's scratch arrays are allocated once per time loop (:func:`_scratch_source`) and the
+step is inlined into the loop (~5 % faster; a cold cache builds in ~23 s instead of ~17 s).
 
 Everything is built on first use (:func:`get`; importing numba costs ~0.3 s), cached on disk,
 and absent without numba or with ``MAGSHIELD_ESKF_NUMPY=1`` (then the numpy reference runs).
@@ -278,22 +279,20 @@ def _step_core_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag,
                 for j in range(3):
                     R_out[k, i, j] = E[i, 0] * Rn[0, j] + E[i, 1] * Rn[1, j] + E[i, 2] * Rn[2, j]
             if consider:  # Joseph form: P -= K H P + (K H P)^T - K S K^T, K's rows 3..8 zero
+                # (K H P)[i, j] for i < 3 (M as scratch); its transpose is the same sums
+                for i in range(3):
+                    for j in range(9):
+                        M[i, j] = Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
                 for i in range(3):
                     for b in range(3):
                         T1[i, b] = Kt[0, i] * S[0, b] + Kt[1, i] * S[1, b] + Kt[2, i] * S[2, b]
                 for i in range(3):
                     for j in range(3):
-                        khp = Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] + Kt[2, i] * HP[2, j]
-                        khpt = Kt[0, j] * HP[0, i] + Kt[1, j] * HP[1, i] + Kt[2, j] * HP[2, i]
                         ksk = T1[i, 0] * Kt[0, j] + T1[i, 1] * Kt[1, j] + T1[i, 2] * Kt[2, j]
-                        P[k, i, j] -= (khp + khpt) - ksk
+                        P[k, i, j] -= (M[i, j] + M[j, i]) - ksk
                     for j in range(3, 9):
-                        P[k, i, j] -= Kt[0, i] * HP[0, j] + Kt[1, i] * HP[1, j] \
-                            + Kt[2, i] * HP[2, j]
-                for i in range(3, 9):
-                    for j in range(3):
-                        P[k, i, j] -= Kt[0, j] * HP[0, i] + Kt[1, j] * HP[1, i] \
-                            + Kt[2, j] * HP[2, i]
+                        P[k, i, j] -= M[i, j]
+                        P[k, j, i] -= M[i, j]
             else:
                 for i in range(3):
                     b_acc[k, i] += dx[3 + i]
@@ -350,9 +349,12 @@ def _step_core_source(R_in, R_out, b_acc, b_gyr, P, mem, acc, gyr, mag, has_mag,
             else:
                 for i in range(3):
                     b_gyr[k, i] -= Km[6 + i] * psi
-                for i in range(9):
-                    for j in range(9):
-                        P[k, i, j] -= Km[i] * u[j] + u[i] * Km[j]
+                for i in range(9):  # entry (j, i) is the same sum as (i, j), commuted
+                    for j in range(i, 9):
+                        t_ = Km[i] * u[j] + u[i] * Km[j]
+                        P[k, i, j] -= t_
+                        if j != i:
+                            P[k, j, i] -= t_
         mag_used[k] = um
 
 
@@ -454,7 +456,7 @@ def _build() -> SimpleNamespace | None:
     _q2r = numba.njit(cache=True, inline="always")(_q2r_source)
     _symmetrise = numba.njit(cache=True)(_symmetrise_source)
     _scratch = numba.njit(cache=True)(_scratch_source)
-    _step_core = numba.njit(cache=True)(_step_core_source)
+    _step_core = numba.njit(cache=True, inline="always")(_step_core_source)
     _step = numba.njit(cache=True)(_step_source)
     return SimpleNamespace(
         step=_step, symmetrise=_symmetrise, hook_sig=hook_sig,
