@@ -23,6 +23,8 @@ mean time to recover below 5 deg after a disturbance. Then the issue's targets:
   OMP_NUM_THREADS=1 python bench/bench_magshield.py                 # 3-min sessions
   OMP_NUM_THREADS=1 python bench/bench_magshield.py --duration 60 --rooms 2   # quicker
   OMP_NUM_THREADS=1 python bench/bench_magshield.py --poser builtin           # + pose level
+  OMP_NUM_THREADS=1 python bench/bench_magshield.py --weights mine=out/c.pt   # + a corrector
+  OMP_NUM_THREADS=1 python bench/bench_magshield.py --tuning-set              # office, seeds 0-2
 """
 
 from __future__ import annotations
@@ -44,9 +46,17 @@ HELD_OUT_SCENES = ("kitchen", "server_room", "car_cabin")
 HELD_OUT_ROOM_SEED0 = 900_000
 
 
-def cases(rooms: int) -> list[tuple[str, object, int]]:
+TUNING_SEEDS = (0, 1, 2)
+
+
+def cases(rooms: int, tuning: bool = False) -> list[tuple[str, object, int]]:
+    """(kind, scene, seed) of the held-out set, or with ``tuning`` of the declared tuning set
+    (docs/tuning.md: office and clean sessions, seeds 0-2)."""
     from magshield.sim.random_room import random_room
 
+    if tuning:
+        return ([("disturbed", "office", s) for s in TUNING_SEEDS]
+                + [("clean", "clean", s) for s in TUNING_SEEDS])
     out: list[tuple[str, object, int]] = []
     for i, sc in enumerate(HELD_OUT_SCENES):
         out.append(("disturbed", sc, HELD_OUT_SEEDS[i % len(HELD_OUT_SEEDS)]))
@@ -61,8 +71,8 @@ def cases(rooms: int) -> list[tuple[str, object, int]]:
 POSE_COLS = ["pose_sip_error_deg", "pose_angular_error_deg", "pose_positional_error_cm"]
 
 
-def run(duration: float, rooms: int, methods: list[str], poser: str | None = None
-        ) -> list[dict]:
+def run(duration: float, rooms: int, methods: list[str], poser: str | None = None,
+        weights: dict[str, str] | None = None, tuning: bool = False) -> list[dict]:
     from magshield.eval.metrics import evaluate
     from magshield.method.pipeline import run_method
     from magshield.sim.clips import make_clip
@@ -70,7 +80,8 @@ def run(duration: float, rooms: int, methods: list[str], poser: str | None = Non
     from magshield.sim.simulate import simulate
 
     rows = []
-    for kind, scene, seed in cases(rooms):
+    weights = weights or {}
+    for kind, scene, seed in cases(rooms, tuning):
         sc = load_scene(scene) if isinstance(scene, str) else scene
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -79,7 +90,10 @@ def run(duration: float, rooms: int, methods: list[str], poser: str | None = Non
         dist = float(np.mean(rec.truth["true_disturbed"]))
         for m in methods:
             t0 = time.perf_counter()
-            rd = run_method(rec, m)
+            if m in weights:  # magshield with another corrector checkpoint
+                rd = run_method(rec, "magshield", params={"corrector": {"weights": weights[m]}})
+            else:
+                rd = run_method(rec, m)
             mp = {"warmup_s": 2.0, **({"poser": poser} if poser else {})}
             o = evaluate(rec, rd, mp)["overall"]
             rows.append({"kind": kind, "scene": sc.name, "seed": seed, "method": m,
@@ -157,12 +171,19 @@ def main() -> None:
     ap.add_argument("--rooms", type=int, default=3, help="held-out random rooms")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--weights", action="append", default=[], metavar="NAME=PATH",
+                    help="also run magshield with the corrector at PATH, as method NAME")
+    ap.add_argument("--tuning-set", action="store_true",
+                    help="the declared tuning set (office + clean, seeds 0-2) instead")
     ap.add_argument("--poser", default=None,
                     help="also score poses through this poser (e.g. builtin): Table 2's metrics")
     args = ap.parse_args()
     methods = args.methods.split(",")
     print(f"held-out sessions of {args.duration:.0f} s, consumer sensors:")
-    rows = run(args.duration, args.rooms, methods, args.poser)
+    extra = dict(w.split("=", 1) for w in args.weights)
+    methods += [m for m in extra if m not in methods]
+    print("TUNING SET (office, clean; seeds 0-2)" if args.tuning_set else "HELD-OUT SET")
+    rows = run(args.duration, args.rooms, methods, args.poser, extra, args.tuning_set)
     table(rows, methods, args.poser)
     if "magshield" in methods and "baseline" in methods and "vqf" in methods:
         targets(rows)
