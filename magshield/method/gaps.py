@@ -14,6 +14,12 @@ method runs on each from its own initial state. The first frame after each gap i
 ``valid`` False, and ``extras["gap_before_s"]`` (T,) holds the length of the hole before each
 frame (0 elsewhere); ``params["timestamp_gaps"]`` counts them. Figures: ``bench/bench_gaps.py``.
 
+The streaming path (:class:`~magshield.method.pipeline.FusionStream`, hence
+:class:`~magshield.method.stream.MagShieldStream`) cannot look ahead: it applies the same rule
+with the median of the steps seen so far, bridges the ESKF on the one sample after the hole
+(biases and covariance kept) and restarts the VQF base, with the same flags; it gives the
+batch path's numbers with ``gap_window_s = 0`` (tests/test_stream_gaps.py), not the default's.
+
 **Missing magnetometer data.** A magnetometer vector that is non-finite or (nearly) zero is
 missing data, not a disturbance: it is handed to the methods as the zero vector (which the ESKF's
 norm gate, VQF and Madgwick skip, while the gyroscope and accelerometer of that sample are still

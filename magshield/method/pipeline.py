@@ -80,7 +80,8 @@ from .base import (
 )
 from .detector import DetectorParams, mag_missing, norm_ok
 from .eskf import ESKF_PRESETS, ESKFInputError, ESKFParams
-from .gaps import gap_starts, run_across_gaps
+from .eskf.filter import ESKF, bridge_gap
+from .gaps import GapParams, gap_starts, run_across_gaps
 from .pose_source import (
     FrameReadings,
     resolve_pose_source,
@@ -184,6 +185,10 @@ def _global_readings(R_GS: np.ndarray, acc_S: np.ndarray, gyr_S: np.ndarray, b_a
     return R_GB, acc_G, gyr_G
 
 
+#: Steps remembered by :class:`FusionStream` for its median step (the gap rule), frames.
+GAP_HISTORY = 4096
+
+
 class FusionStream:
     """Streaming detector + base filter for live use, one frame per :meth:`step`.
 
@@ -193,6 +198,19 @@ class FusionStream:
     :mod:`.pose_source`). rate_hz: the sampling rate for fixed-rate bases (VQF; None: from the
     first interval). mag_until_s: refuse the magnetometer from ``t[0] + mag_until_s`` on
     (``gyro-only``; None: never).
+
+    Timestamp gaps, causally: a step in ``t`` longer than ``max(factor x median step,
+    min_gap_s)`` (``gap_params``, :class:`~magshield.method.gaps.GapParams`, the rule of
+    :func:`~magshield.method.gaps.gap_starts`) is a hole, the median taken over the last
+    :data:`GAP_HISTORY` steps that were not holes (``1 / rate_hz`` before the first step; with
+    neither, the first step is never a hole). On the ESKF base the hole is bridged with what
+    has arrived: :func:`~magshield.method.eskf.bridge_gap` on the one sample after it (biases
+    and covariance kept; ``gap_window_s`` is not looked ahead here) and that sample's gyro
+    integrated over the median step; the VQF base restarts (and the detector decides that
+    frame from the norm alone, as a restarted segment does). The frame is flagged:
+    :attr:`valid` False, :attr:`gap_before_s` the hole's length. Same numbers as
+    ``run_method`` with ``gap_window_s = 0`` on a stream of constant rate (the batch default
+    looks 1 s ahead).
     """
 
     def __init__(self, base_params: BaseParams | None = None,
@@ -200,7 +218,15 @@ class FusionStream:
                  calib_R_SB: np.ndarray | None = None, calib_p_B: np.ndarray | None = None,
                  skeleton: Skeleton | None = None, batch: tuple[int, ...] = (),
                  R_GS0: np.ndarray | None = None, rate_hz: float | None = None,
-                 mag_until_s: float | None = None) -> None:
+                 mag_until_s: float | None = None, gap_params: GapParams | None = None
+                 ) -> None:
+        self.gap_params = gap_params or GapParams()
+        self.rate_hz = rate_hz
+        self._steps = np.zeros(GAP_HISTORY)  # ring of the last steps that were not holes, s
+        self._n_steps = 0
+        self._t_prev: float | None = None
+        #: s: the length of the hole before the last frame (0: none).
+        self.gap_before_s = 0.0
         self.base_params = base_params if base_params is not None else \
             base_params_from(None)
         self.detector_params = detector_params or DetectorParams()
@@ -232,16 +258,64 @@ class FusionStream:
         missing = mag_missing(mag_S)  # no evidence for the neighbours, never used itself
         return self.pose.frame_flags(k, prev, ok | missing, self.detector_params.k) & ~missing
 
+    def nominal_step(self) -> float | None:
+        """s: the median of the last steps that were not holes (``1 / rate_hz`` before any)."""
+        n = min(self._n_steps, GAP_HISTORY)
+        if n:
+            return float(np.median(self._steps[:n]))
+        return None if self.rate_hz is None else 1.0 / float(self.rate_hz)
+
+    def hole_before(self, t: float) -> float:
+        """s: the length of the hole between the last frame and one at ``t`` (0: no hole).
+        Changes nothing."""
+        if self._t_prev is None:
+            return 0.0
+        dt = float(t) - self._t_prev
+        if not dt > self.gap_params.min_gap_s:  # (the cheap test first: most frames)
+            return 0.0
+        nom = self.nominal_step()
+        if nom is None or not dt > max(self.gap_params.factor * nom, self.gap_params.min_gap_s):
+            return 0.0
+        return dt
+
+    def note_step(self, t: float, hole: float) -> None:
+        """Record the frame at ``t`` in the step history (a hole's step is left out)."""
+        t = float(t)
+        if self._t_prev is not None and hole == 0.0:
+            dt = t - self._t_prev
+            if dt > 0:
+                self._steps[self._n_steps % GAP_HISTORY] = dt
+                self._n_steps += 1
+        self._t_prev = t
+        self.gap_before_s = hole
+
     def step(self, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray,
              t: float) -> FrameReadings:
         """One frame: (*batch, 6, 3) raw samples at time t (s) -> this frame's readings."""
         mag_S = np.asarray(mag_S, float)
+        hole = self.hole_before(t)
+        if hole and not isinstance(self.filter, ESKF):
+            # The VQF base restarts at a hole, as a restarted segment of the batch path.
+            self.filter = make_base(self.base_params, (*self.batch, NUM_IMUS), None,
+                                    Ts=None if self.rate_hz is None else 1.0 / self.rate_hz)
+            self.prev = None
         flags = self.flags(mag_S, self.frame_index, self.prev)
         if self.t0 is None:
             self.t0 = float(t)
         if self.mag_until_s is not None and float(t) - self.t0 >= self.mag_until_s:
             flags = np.zeros_like(flags)
-        R_GS = self.filter.step(acc_S, gyr_S, mag_S, t, mag_allowed=flags).copy()
+        if hole and isinstance(self.filter, ESKF):
+            # Causal bridge: the one sample after the hole (batch: gap_window_s = 0).
+            filt = self.filter
+            nom = self.nominal_step()
+            one = (1, filt.n, 3)
+            bridge_gap(filt.state, np.asarray(acc_S, float).reshape(one),
+                       np.asarray(gyr_S, float).reshape(one), mag_S.reshape(one), nom)
+            filt.state.t_last = float(t)
+            R_GS = filt.step(acc_S, gyr_S, mag_S, None, dt=nom, mag_allowed=flags).copy()
+        else:
+            R_GS = self.filter.step(acc_S, gyr_S, mag_S, t, mag_allowed=flags).copy()
+        self.note_step(t, hole)
         R_GB, acc_G, gyr_G = _global_readings(
             R_GS, np.asarray(acc_S, float), np.asarray(gyr_S, float), self.filter.b_acc,
             self.filter.b_gyr, self.R_SB)
@@ -255,8 +329,16 @@ class FusionStream:
         return self.filter.last_mag_used.reshape(*self.batch, NUM_IMUS)
 
     @property
-    def valid(self) -> np.ndarray:
+    def base_valid(self) -> np.ndarray:
+        """(*batch, 6) bool: the base filter's validity of the last frame (holes not counted)."""
         return self.filter.last_valid.reshape(*self.batch, NUM_IMUS)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(*batch, 6) bool: the last frame is valid (False everywhere on the frame after a
+        hole, as the batch path's ``extras["valid"]``)."""
+        v = self.base_valid
+        return np.zeros_like(v) if self.gap_before_s else v
 
     @property
     def heading_known(self) -> np.ndarray:

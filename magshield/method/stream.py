@@ -8,8 +8,11 @@ LSTM runs in numpy float32 here and in torch in the batch path: equal to ~1e-4 r
 Speed: for the usual frame (ESKF base with numba, the ``imu`` pose source or none, every IMU
 initialised, finite samples) :meth:`MagShieldStream.step` runs five compiled calls (detector,
 ESKF step, readings + features, LSTM, correction) with little Python between them; any other
-frame (the first, a NaN sample, a bad timestamp, another base or pose source) takes the general
-path, which shares all state with it. Figures: ``bench/bench_stream.py``.
+frame (the first, a NaN sample, a bad timestamp, the frame after a timestamp gap, another base
+or pose source) takes the general path, which shares all state with it. Timestamp gaps are
+handled causally (:class:`~.pipeline.FusionStream`: the ESKF bridged on the one sample after the
+hole, the frame flagged): the numbers of ``run_method`` with ``gap_window_s = 0``, where the
+batch default looks 1 s past the hole. Figures: ``bench/bench_stream.py``.
 
 Example::
 
@@ -46,7 +49,9 @@ class StreamFrame:
     the magnetometer; detector_flag (6,): the detector allowed it; disturbed: the detector refused
     any IMU's magnetometer (what drives the weight); weight: the corrector weight in [0, 1];
     delta (5,): the predicted leaf-minus-root yaw errors, rad; valid (6,): per-IMU validity
-    (the base filter's, leaves False where the corrector could not use the frame).
+    (the base filter's, leaves False where the corrector could not use the frame; False
+    everywhere on the frame after a timestamp gap); gap_before_s: s, the length of the hole
+    before this frame (0: none; see :class:`~.pipeline.FusionStream`).
     """
 
     t: float
@@ -60,6 +65,7 @@ class StreamFrame:
     weight: float
     delta: np.ndarray
     valid: np.ndarray
+    gap_before_s: float = 0.0
 
 
 class MagShieldStream:
@@ -100,7 +106,7 @@ class MagShieldStream:
         """:meth:`step` without the compiled fast path (the reference; same state)."""
         fr = self.fusion.step(acc_S, gyr_S, mag_S, t)
         mag_used = self.fusion.mag_used.copy()
-        valid = self.fusion.valid.copy()
+        valid = self.fusion.base_valid.copy()  # (what the batch path's corrector sees)
         # Headings not referenced to a field yet (a dead magnetometer) are untrusted: the base's
         # heading_known, the batch path's source too.
         untrusted = ~np.asarray(self.fusion.heading_known, bool)
@@ -111,10 +117,14 @@ class MagShieldStream:
             untrusted=untrusted)
         if not usable:
             valid[list(LEAF_INDICES)] = False
+        gap_s = float(self.fusion.gap_before_s)
+        if gap_s:
+            valid[:] = False  # the frame after a timestamp gap (as the batch path flags it)
         return StreamFrame(t=float(t), R_GS=R_GS, R_GB=R_GS @ self.R_SB, acc_G=acc_G,
                            gyr_G=gyr_G, mag_used=mag_used,
                            detector_flag=np.asarray(self.fusion.last_flags, bool).copy(),
-                           disturbed=disturbed, weight=float(w), delta=delta, valid=valid)
+                           disturbed=disturbed, weight=float(w), delta=delta, valid=valid,
+                           gap_before_s=gap_s)
 
 
 
@@ -191,6 +201,8 @@ class _FastFrame:
         if a.shape != _SHAPE or g.shape != _SHAPE or m.shape != _SHAPE:
             return None
         t = float(t)
+        if fus.hole_before(t):
+            return None  # the frame after a timestamp gap: the general path bridges it
         R_prev = prev.R_GB
         if not (type(R_prev) is np.ndarray and R_prev.flags.c_contiguous
                 and R_prev.shape == (NUM_IMUS, 3, 3)):
@@ -213,6 +225,7 @@ class _FastFrame:
         fus.prev = FrameReadings(R_GS=R_GS.copy(), R_GB=R_GB, acc_G=acc_G, gyr_G=gyr_G, t=t)
         fus.last_flags = flags
         fus.frame_index += 1
+        fus.note_step(t, 0.0)
         disturbed = not flags.all()
         # The corrector (its timestamps as StreamingCorrector.step keeps them).
         dt = 0.0 if cor._t_last is None else max(t - cor._t_last, 0.0)

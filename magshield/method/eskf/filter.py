@@ -96,7 +96,9 @@ def bridge_gap(st: ESKFState, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.nd
     initialised IMU's orientation is re-estimated from the first W samples after the hole:
     every sample of specific force and field is turned into the first sample's frame through
     the gyro (bias removed), averaged (over a stride the accelerations of walking average
-    out), and the averages give R_GS by TRIAD. W = 1 is TRIAD of the one sample.
+    out), and the averages give R_GS by TRIAD. W = 1 is TRIAD of the one sample
+    (``gap_window_s = 0``; what the causal streaming path uses,
+    :class:`~magshield.method.pipeline.FusionStream`).
 
     acc_S, gyr_S, mag_S: (W, N, 3) the samples after the hole (the first is the frame after
     it; mag_S None: no magnetometer, yaw kept); dt: s, their interval. Non-finite samples are

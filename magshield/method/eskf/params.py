@@ -106,7 +106,9 @@ class ESKFParams:
         re-estimates the orientation from this much of the stream after the hole (gravity and
         field averaged in the first sample's frame through the gyro; :func:`.filter.bridge_gap`).
         One stride (1 s) averages out the accelerations of walking; 0: the one sample after
-        the hole (TRIAD). Batch runs look this far ahead at each hole.
+        the hole (TRIAD). Batch runs look this far ahead at each hole; the streaming path
+        (:class:`magshield.method.pipeline.FusionStream`) is causal and always bridges on
+        the one sample after the hole, which is batch with ``gap_window_s = 0``.
     """
 
     acc_noise: float = 5e-2

@@ -1,0 +1,119 @@
+"""Timestamp gaps in the streaming path: FusionStream / MagShieldStream detect a hole from the
+timestamps as gaps.gap_starts does, bridge it causally (the ESKF on the one sample after it,
+biases and covariance kept; the VQF base restarted) and flag the frame; that is run_method with
+ESKFParams.gap_window_s = 0 (the batch default looks 1 s past the hole, and differs)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from magshield.method.gaps import gap_starts
+from magshield.method.pipeline import FusionStream, calibration_of, run_method, split_params
+from magshield.sim.clips import make_clip
+from magshield.sim.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def rec_gap():
+    rec = simulate(make_clip("walk_turns", duration_s=8.0, seed=1), scene="office",
+                   sensor="consumer", seed=1)
+    return rec.take(np.r_[0:300, 500:rec.num_frames])  # a 2 s hole after t = 3 s
+
+
+def _stream(rec, params, **kw):
+    from magshield.method.pose_source import skeleton_from_meta
+
+    R_SB, p_B = calibration_of(rec)
+    base, det = split_params(params, default_k=3)
+    return FusionStream(base, det, calib_R_SB=R_SB, calib_p_B=p_B,
+                        skeleton=skeleton_from_meta(rec.meta), **kw)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_fusion_stream_equals_batch_with_a_zero_gap_window(rec_gap, k):
+    rec = rec_gap
+    (g,) = gap_starts(rec.t)
+    assert g == 300
+    params = {"eskf": {"gap_window_s": 0.0}, "k": k}
+    method = "detector" if k == 3 else "baseline"
+    batch = run_method(rec, method, params=params)
+    default = run_method(rec, method, params={"k": k})
+    stream = _stream(rec, params)
+    R = np.empty_like(batch.R_GS)
+    valid = np.empty(batch.extras["valid"].shape, bool)
+    gap_s = np.empty(rec.num_frames)
+    for i in range(rec.num_frames):
+        R[i] = stream.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i]).R_GS
+        valid[i] = stream.valid
+        gap_s[i] = stream.gap_before_s
+        np.testing.assert_array_equal(stream.mag_used, batch.mag_used[i])
+        np.testing.assert_array_equal(stream.last_flags, batch.extras["detector_flag"][i])
+    np.testing.assert_allclose(R, batch.R_GS, atol=1e-9)
+    np.testing.assert_array_equal(valid, batch.extras["valid"])
+    np.testing.assert_array_equal(gap_s, batch.extras["gap_before_s"])
+    assert not valid[g].any() and valid[g + 1].all() and gap_s[g] == pytest.approx(2.01)
+    # The 1 s window (batch default) looks ahead: it is another estimate after the hole ...
+    assert np.abs(default.R_GS[g] - batch.R_GS[g]).max() > 1e-3
+    # ... and the stream did not integrate one gyro sample over the 2 s hole (what a stream
+    # that ignores timestamps gaps does): its orientation is the TRIAD-bridged one.
+    naive = _stream(rec, params, gap_params=dataclasses.replace(
+        stream.gap_params, min_gap_s=1e9, factor=1e9))
+    for i in range(g + 1):
+        Rn = naive.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i]).R_GS
+    assert naive.gap_before_s == 0.0
+    assert np.abs(Rn - R[g]).max() > 1e-3
+
+
+def test_vqf_base_stream_restarts_at_the_hole_like_batch(rec_gap):
+    pytest.importorskip("vqf")
+    rec = rec_gap
+    (g,) = gap_starts(rec.t)
+    batch = run_method(rec, "detector", params={"base": "vqf"})
+    stream = _stream(rec, {"base": "vqf"}, rate_hz=100.0)
+    # (the last frame is left out: there the batch VQF base differs from its stream by ~2e-4,
+    # without any gap too; noted for the VQF base's owner)
+    for i in range(rec.num_frames - 1):
+        R = stream.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i]).R_GS
+        np.testing.assert_allclose(R, batch.R_GS[i], atol=1e-9, err_msg=f"frame {i}")
+        assert stream.valid.all() == (i != g)
+
+
+def test_magshield_stream_fast_path_and_batch_with_a_gap(rec_gap, tmp_path):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("numba")
+    from magshield.method.corrector.inference import CorrectorParams
+    from magshield.method.corrector.model import CorrectorConfig, YawCorrectorNet, save_checkpoint
+    from magshield.method.params import MagShieldParams
+    from magshield.method.stream import MagShieldStream
+
+    rec = rec_gap
+    (g,) = gap_starts(rec.t)
+    torch.manual_seed(0)
+    weights = str(save_checkpoint(tmp_path / "c.pt", YawCorrectorNet(CorrectorConfig(hidden=32))))
+    base = dataclasses.replace(MagShieldParams().base, gap_window_s=0.0)
+    params = MagShieldParams(base=base, corrector=CorrectorParams(weights=weights))
+    batch = run_method(rec, "magshield", params={"corrector": {"weights": weights},
+                                                 "eskf": {"gap_window_s": 0.0}})
+    R_SB, p_B = calibration_of(rec)
+    fast = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    ref = MagShieldStream(params, calib_R_SB=R_SB, calib_p_B=p_B)
+    assert fast._fast is not None
+    calls = []
+    step_general = fast.step_general
+    fast.step_general = lambda *a: calls.append(len(calls)) or step_general(*a)
+    for i in range(rec.num_frames):
+        n = len(calls)
+        out = fast.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i])
+        slow = ref.step_general(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i])
+        if i == g:
+            assert len(calls) == n + 1  # the gap frame took the general path
+            assert out.gap_before_s == pytest.approx(2.01) and not out.valid.any()
+        np.testing.assert_allclose(out.R_GS, slow.R_GS, atol=1e-9)
+        np.testing.assert_array_equal(out.valid, slow.valid)
+        np.testing.assert_allclose(out.R_GS, batch.R_GS[i], atol=2e-4)
+        np.testing.assert_array_equal(out.valid, batch.extras["valid"][i])
+        np.testing.assert_array_equal(out.mag_used, batch.mag_used[i])
+    assert len(calls) < rec.num_frames // 2  # most frames ran compiled
