@@ -20,6 +20,20 @@ Turning: the CMU data hold no turning walk. ``turn`` compares walk_turns with a 
 dribble with 90 deg turns (06_10) and forward jumps that turn round (01_01); ``turn90`` is the
 like-for-like check: a procedural clip doing what 06_10 does against 06_10 alone (its dribbling
 right forearm printed, not counted).
+
+``turn_segments`` is the like-for-like turning check on TURNING SEGMENTS: CMU 09_12 (navigate:
+walks forwards, backwards and sideways and turns while walking, 16 s) against walk_turns. In both,
+:func:`turning_mask` keeps the frames where the pelvis heading turns at least
+``TURN_RATE_DPS`` (heading low-passed over 0.3 s, so the pelvis' own stride yaw does not count)
+while the pelvis moves forwards at least ``TURN_SPEED_MPS`` (position low-passed over 0.5 s) and
+mostly forwards (forward velocity >= ``TURN_FORWARD_FRAC`` of the speed: 09_12's backward and
+sideways walking and the turns into them drop out), in runs of at least ``TURN_MIN_RUN_S``. The
+figures are RMS about rest (specific force less (0, 0, g), angular rate as is) over those frames
+only: the turn itself (yaw rate, centripetal force) is part of what is compared, and left and
+right turns score alike. The reference is thin: 09_12 gives ~2.6 s of forward turning (one
+subject, mostly one left turn of ~150 deg at ~60 deg/s and ~0.8 m/s); the bench prints the
+seconds selected, the median turn rate and speed of every clip. The other CMU clips have under
+0.5 s of such turning (05_01 0.4 s, 06_10 0.3 s: it turns standing) and are not used.
 """
 
 from __future__ import annotations
@@ -52,7 +66,17 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     # turning walk, against 06_10 alone. Its subject dribbles a ball with the right hand, which
     # no walking clip does: the right forearm's figures are printed but left out of the count.
     "turn90": (("walk_turns_90left",), ("06_10_basketball_forward_dribble_90deg_left_turns",)),
+    # Turning while walking forwards, the turning frames only (turning_mask).
+    "turn_segments": (("walk_turns",), ("09_12_navigate_walk_forward_backward_sideways",)),
 }
+#: Kinds scored on :func:`turning_mask` frames, RMS about rest.
+SEGMENT_KINDS = {"turn_segments"}
+#: turning_mask thresholds: heading rate (deg/s), forward speed (m/s), forward / speed, run (s).
+TURN_RATE_DPS: float = 30.0
+TURN_SPEED_MPS: float = 0.5
+TURN_FORWARD_FRAC: float = 0.9
+TURN_MIN_RUN_S: float = 0.3
+GRAVITY_MPS2: float = 9.81
 #: Procedural stand-ins: name -> (clip, parameters).
 STAND_INS: dict[str, tuple[str, dict]] = {
     "jog_straight": ("jog", {"pattern": ()}),  # the CMU runs are straight: no oval track turns
@@ -66,11 +90,49 @@ NOT_COUNTED = {("turn90", "rarm")}
 AXES = ("fwd", "lat", "vert")
 
 
-def heading_frame_rms(rec, t0: float, t1: float) -> dict[str, np.ndarray]:
-    """Per IMU (6,) x axis (3,) RMS about the mean of specific force (m/s^2) and angular rate
-    (rad/s) in the heading frame, over t0 <= t <= t1 (s)."""
+def turning_mask(rec, t0: float, t1: float) -> np.ndarray:
+    """(T,) bool: t0 <= t <= t1 and the pelvis turns while walking forwards (module docstring)."""
+    rate = rec.meta["rate_hz"]
+    psi = gaussian_filter1d(np.unwrap(yaw_of(rec.truth["true_joint_R_W"][:, 0])), 0.3 * rate,
+                            mode="nearest")
+    yaw_rate = np.gradient(psi) * rate  # rad/s
+    p = gaussian_filter1d(rec.truth["true_joint_p_W"][:, 0, :2], 0.5 * rate, axis=0,
+                          mode="nearest")
+    v = np.gradient(p, axis=0) * rate  # (T, 2) m/s
+    v_fwd = v[:, 0] * np.sin(psi) - v[:, 1] * np.cos(psi)
+    m = ((np.abs(yaw_rate) >= np.radians(TURN_RATE_DPS)) & (v_fwd >= TURN_SPEED_MPS)
+         & (v_fwd >= TURN_FORWARD_FRAC * np.linalg.norm(v, axis=-1))
+         & (rec.t >= t0) & (rec.t <= t1))
+    edges = np.flatnonzero(np.diff(np.r_[0, m.astype(np.int8), 0]))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a < TURN_MIN_RUN_S * rate:
+            m[a:b] = False
+    return m
+
+
+def turning_stats(rec, mask: np.ndarray) -> tuple[float, float, float]:
+    """(seconds selected, median |heading rate| deg/s, median speed m/s) over ``mask``."""
+    rate = rec.meta["rate_hz"]
+    if not mask.any():
+        raise SystemExit(f"{rec.meta.get('clip', 'clip')}: no turning frames (turning_mask: "
+                         f">= {TURN_RATE_DPS} deg/s at >= {TURN_SPEED_MPS} m/s forwards)")
+    psi = gaussian_filter1d(np.unwrap(yaw_of(rec.truth["true_joint_R_W"][:, 0])), 0.3 * rate,
+                            mode="nearest")
+    p = gaussian_filter1d(rec.truth["true_joint_p_W"][:, 0, :2], 0.5 * rate, axis=0,
+                          mode="nearest")
+    speed = np.linalg.norm(np.gradient(p, axis=0) * rate, axis=-1)
+    return (float(mask.sum() / rate), float(np.degrees(np.median(np.abs(np.gradient(psi)[mask]
+                                                                          * rate)))),
+            float(np.median(speed[mask])))
+
+
+def heading_frame_rms(rec, t0: float, t1: float, mask: np.ndarray | None = None
+                      ) -> dict[str, np.ndarray]:
+    """Per IMU (6,) x axis (3,) RMS of specific force (m/s^2) and angular rate (rad/s) in the
+    heading frame, over t0 <= t <= t1 (s): about the mean; or, given ``mask`` (T,) bool, over the
+    masked frames about rest (specific force less (0, 0, g), angular rate as is)."""
     t = rec.t
-    sel = (t >= t0) & (t <= t1)
+    sel = (t >= t0) & (t <= t1) if mask is None else mask
     R_WS = rec.truth["true_R_WS"][sel]
     acc_W = np.einsum("tiab,tib->tia", R_WS, rec.truth["true_acc_S"][sel])
     gyr_W = np.einsum("tiab,tib->tia", R_WS, rec.truth["true_gyr_S"][sel])
@@ -86,11 +148,15 @@ def heading_frame_rms(rec, t0: float, t1: float) -> dict[str, np.ndarray]:
 
     out = {}
     for name, v in (("acc", to_h(acc_W)), ("gyr", to_h(gyr_W))):
-        out[name] = np.sqrt(np.mean((v - v.mean(0)) ** 2, axis=0))  # (6, 3)
+        if mask is None:
+            ref = v.mean(0)
+        else:
+            ref = np.zeros(3) if name == "gyr" else np.array([0.0, 0.0, GRAVITY_MPS2])
+        out[name] = np.sqrt(np.mean((v - ref) ** 2, axis=0))  # (6, 3)
     return out
 
 
-def run_procedural(name: str, seed: int, duration: float | None):
+def run_procedural(name: str, seed: int, duration: float | None, segments: bool = False):
     from magshield.sim.clips import make_clip
     from magshield.sim.simulate import simulate
 
@@ -105,7 +171,11 @@ def run_procedural(name: str, seed: int, duration: float | None):
     t0 = p["still_s"] + p["ramp_s"] + 1.0
     t1 = p["duration_s"] - p["still_s"] - p["ramp_s"] - 1.0
     rec = simulate(clip, scene="clean", sensor="ideal", seed=seed)
-    return heading_frame_rms(rec, t0, t1)
+    if segments:
+        mask = turning_mask(rec, t0, t1)
+        stats = turning_stats(rec, mask)  # (raises when nothing turns)
+        return heading_frame_rms(rec, t0, t1, mask), stats
+    return heading_frame_rms(rec, t0, t1), None
 
 
 def run_session_walks(duration: float, seed: int):
@@ -120,7 +190,7 @@ def run_session_walks(duration: float, seed: int):
     return {k: np.sqrt(np.mean([x[k] ** 2 for x in parts], axis=0)) for k in ("acc", "gyr")}
 
 
-def run_cmu(stem: str):
+def run_cmu(stem: str, segments: bool = False):
     from magshield.sim.clips import load_clip
     from magshield.sim.simulate import simulate
 
@@ -128,7 +198,11 @@ def run_cmu(stem: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         rec = simulate(clip, scene="clean", sensor="ideal", center_clip=True)
-    return heading_frame_rms(rec, 0.3, rec.t[-1] - 0.3)
+    if segments:
+        mask = turning_mask(rec, 0.3, rec.t[-1] - 0.3)
+        stats = turning_stats(rec, mask)  # (raises when nothing turns)
+        return heading_frame_rms(rec, 0.3, rec.t[-1] - 0.3, mask), stats
+    return heading_frame_rms(rec, 0.3, rec.t[-1] - 0.3), None
 
 
 def main() -> None:
@@ -144,14 +218,25 @@ def main() -> None:
     n_kind: dict[str, tuple[int, int]] = {}
     for kind in args.kind or list(KINDS):
         procs, cmus = KINDS[kind]
-        cmu = {s: run_cmu(s) for s in cmus if (CMU_DIR / f"{s}.bvh").is_file()}
+        seg = kind in SEGMENT_KINDS
+        cmu, stats = {}, {}
+        for s in cmus:
+            if (CMU_DIR / f"{s}.bvh").is_file():
+                cmu[s], stats[s] = run_cmu(s, seg)
         rows = {}
         for name in procs:
-            res = [run_procedural(name, seed, None) for seed in range(args.seeds)]
-            rows[name] = {k: np.mean([r[k] for r in res], axis=0) for k in ("acc", "gyr")}
+            res = [run_procedural(name, seed, None, seg) for seed in range(args.seeds)]
+            rows[name] = {k: np.mean([r[0][k] for r in res], axis=0) for k in ("acc", "gyr")}
+            for seed, r in enumerate(res):
+                stats[f"{name} seed {seed}"] = r[1]
         if kind == "walk" and args.session > 0:
             rows["session walks"] = run_session_walks(args.session, 0)
         print(f"\n== {kind}: procedural {', '.join(rows)} vs CMU {', '.join(cmu)}")
+        if seg:
+            print("  turning frames (turning_mask): seconds, median |heading rate|, median speed")
+            for s, (sec, dps, mps) in stats.items():
+                print(f"    {s[:44]:44s} {sec:5.2f} s  {dps:5.1f} deg/s  {mps:4.2f} m/s")
+            print("  RMS about rest over the turning frames only")
         for q, unit in (("acc", "m/s^2"), ("gyr", "rad/s")):
             print(f"  {'specific force' if q == 'acc' else 'angular rate'} RMS ({unit}), heading "
                   "frame; CMU range; verdict (+-30 % of the range)")
