@@ -6,8 +6,9 @@ Simulates the default walk (walk_turns, 24 s) with consumer sensors per scene an
   ``bridge_gap``: biases and covariance kept, orientation re-estimated from the 1 s after it),
   the others restart at it (magshield.method.gaps); for comparison every method is also run
   restarted per segment (what the fusion methods did before);
-  the row "carried, 0 s" is the same with ``gap_window_s = 0`` (the one sample after the hole:
-  what the causal streaming path, FusionStream / MagShieldStream, does);
+  the row "window 0 (= stream)" is ``run_method`` with ``gap_window_s = 0`` (no bridge: the
+  method restarted per segment, what the causal streaming path, FusionStream /
+  MagShieldStream, does);
 - sets the right forearm's magnetometer to zeros and runs each method.
 Prints the overall heading RMSE (deg, all IMUs pooled, after 2 s warm-up) per seed and their
 mean, and the fraction of frames with the magnetometer "used" on the dead IMU. Tuning set:
@@ -64,19 +65,19 @@ def main() -> None:
             if m in BRIDGES_GAPS:
                 rows.setdefault((m, "gap 2 s, carried"), []).append(
                     _heading(gap, run_method(gap, m)))
-                # What the streaming path (FusionStream, MagShieldStream) does: causal, no
-                # look-ahead past the hole = the batch path with gap_window_s = 0.
-                rows.setdefault((m, "gap 2 s, carried, 0 s"), []).append(
+                # What the streaming path (FusionStream, MagShieldStream) does: causal, a
+                # restart at the hole = the batch path with gap_window_s = 0.
+                rows.setdefault((m, "gap 2 s, window 0 (= stream)"), []).append(
                     _heading(gap, run_method(gap, m, params={"eskf": {"gap_window_s": 0.0}})))
             rd = run_method(dead, m)
             rows.setdefault((m, "rarm magnetometer 0"), []).append(_heading(dead, rd))
             used.setdefault(m, []).append(float(np.asarray(rd.mag_used)[:, rarm].mean()))
     print(f"scene {args.scene}, seeds {seeds}; overall heading RMSE (deg)")
-    print(f"{'method':10s} {'case':22s} " + " ".join(f"{'s' + str(s):>6s}" for s in seeds)
+    print(f"{'method':10s} {'case':28s} " + " ".join(f"{'s' + str(s):>6s}" for s in seeds)
           + "    mean")
     for (m, case), v in rows.items():
         extra = f"   rarm mag used {np.mean(used[m]):.2f}" if case.startswith("rarm") else ""
-        print(f"{m:10s} {case:22s} " + " ".join(f"{x:6.2f}" for x in v)
+        print(f"{m:10s} {case:28s} " + " ".join(f"{x:6.2f}" for x in v)
               + f"  {np.mean(v):6.2f}{extra}")
 
 

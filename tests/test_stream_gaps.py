@@ -1,7 +1,7 @@
 """Timestamp gaps in the streaming path: FusionStream / MagShieldStream detect a hole from the
-timestamps as gaps.gap_starts does, bridge it causally (the ESKF on the one sample after it,
-biases and covariance kept; the VQF base restarted) and flag the frame; that is run_method with
-ESKFParams.gap_window_s = 0 (the batch default looks 1 s past the hole, and differs)."""
+timestamps as gaps.gap_starts does, restart causally there (base filter, detector, corrector)
+and flag the frame; that is run_method with ESKFParams.gap_window_s = 0, which runs the fusion
+methods in segments (the batch default bridges on the 1 s past the hole, and differs)."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def test_fusion_stream_equals_batch_with_a_zero_gap_window(rec_gap, k):
     # The 1 s window (batch default) looks ahead: it is another estimate after the hole ...
     assert np.abs(default.R_GS[g] - batch.R_GS[g]).max() > 1e-3
     # ... and the stream did not integrate one gyro sample over the 2 s hole (what a stream
-    # that ignores timestamps gaps does): its orientation is the TRIAD-bridged one.
+    # that ignores timestamps gaps does): it restarted there.
     naive = _stream(rec, params, gap_params=dataclasses.replace(
         stream.gap_params, min_gap_s=1e9, factor=1e9))
     for i in range(g + 1):

@@ -16,9 +16,11 @@ frame (0 elsewhere); ``params["timestamp_gaps"]`` counts them. Figures: ``bench/
 
 The streaming path (:class:`~magshield.method.pipeline.FusionStream`, hence
 :class:`~magshield.method.stream.MagShieldStream`) cannot look ahead: it applies the same rule
-with the median of the steps seen so far, bridges the ESKF on the one sample after the hole
-(biases and covariance kept) and restarts the VQF base, with the same flags; it gives the
-batch path's numbers with ``gap_window_s = 0`` (tests/test_stream_gaps.py), not the default's.
+with the median of the steps seen so far and restarts the method at the hole (base filter,
+detector and corrector), with the same flags; it gives the batch path's numbers with
+``gap_window_s = 0``, which runs the fusion methods in segments too (tests/test_stream_gaps.py),
+not the default's 1 s bridge (a stream cannot look ahead; a bridge on the one sample after the
+hole was worse than the restart: bench_gaps).
 
 **Missing magnetometer data.** A magnetometer vector that is non-finite or (nearly) zero is
 missing data, not a disturbance: it is handed to the methods as the zero vector (which the ESKF's

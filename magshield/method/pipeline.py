@@ -80,7 +80,6 @@ from .base import (
 )
 from .detector import DetectorParams, mag_missing, norm_ok
 from .eskf import ESKF_PRESETS, ESKFInputError, ESKFParams
-from .eskf.filter import ESKF, bridge_gap
 from .gaps import GapParams, gap_starts, run_across_gaps
 from .pose_source import (
     FrameReadings,
@@ -203,14 +202,12 @@ class FusionStream:
     min_gap_s)`` (``gap_params``, :class:`~magshield.method.gaps.GapParams`, the rule of
     :func:`~magshield.method.gaps.gap_starts`) is a hole, the median taken over the last
     :data:`GAP_HISTORY` steps that were not holes (``1 / rate_hz`` before the first step; with
-    neither, the first step is never a hole). On the ESKF base the hole is bridged with what
-    has arrived: :func:`~magshield.method.eskf.bridge_gap` on the one sample after it (biases
-    and covariance kept; ``gap_window_s`` is not looked ahead here) and that sample's gyro
-    integrated over the median step; the VQF base restarts (and the detector decides that
-    frame from the norm alone, as a restarted segment does). The frame is flagged:
-    :attr:`valid` False, :attr:`gap_before_s` the hole's length. Same numbers as
+    neither, the first step is never a hole). A stream cannot look past the hole, so the
+    base filter restarts there (the detector decides that frame from the norm alone, and a
+    ``mag_until_s`` counts from it), as a restarted segment of the batch path does; the frame
+    is flagged: :attr:`valid` False, :attr:`gap_before_s` the hole's length. Same numbers as
     ``run_method`` with ``gap_window_s = 0`` on a stream of constant rate (the batch default
-    looks 1 s ahead).
+    bridges the ESKF on the 1 s after the hole instead).
     """
 
     def __init__(self, base_params: BaseParams | None = None,
@@ -294,27 +291,18 @@ class FusionStream:
         """One frame: (*batch, 6, 3) raw samples at time t (s) -> this frame's readings."""
         mag_S = np.asarray(mag_S, float)
         hole = self.hole_before(t)
-        if hole and not isinstance(self.filter, ESKF):
-            # The VQF base restarts at a hole, as a restarted segment of the batch path.
+        if hole:
+            # Restart at a hole, as a restarted segment of the batch path (gap_window_s = 0).
             self.filter = make_base(self.base_params, (*self.batch, NUM_IMUS), None,
                                     Ts=None if self.rate_hz is None else 1.0 / self.rate_hz)
             self.prev = None
+            self.t0 = None
         flags = self.flags(mag_S, self.frame_index, self.prev)
         if self.t0 is None:
             self.t0 = float(t)
         if self.mag_until_s is not None and float(t) - self.t0 >= self.mag_until_s:
             flags = np.zeros_like(flags)
-        if hole and isinstance(self.filter, ESKF):
-            # Causal bridge: the one sample after the hole (batch: gap_window_s = 0).
-            filt = self.filter
-            nom = self.nominal_step()
-            one = (1, filt.n, 3)
-            bridge_gap(filt.state, np.asarray(acc_S, float).reshape(one),
-                       np.asarray(gyr_S, float).reshape(one), mag_S.reshape(one), nom)
-            filt.state.t_last = float(t)
-            R_GS = filt.step(acc_S, gyr_S, mag_S, None, dt=nom, mag_allowed=flags).copy()
-        else:
-            R_GS = self.filter.step(acc_S, gyr_S, mag_S, t, mag_allowed=flags).copy()
+        R_GS = self.filter.step(acc_S, gyr_S, mag_S, t, mag_allowed=flags).copy()
         self.note_step(t, hole)
         R_GB, acc_G, gyr_G = _global_readings(
             R_GS, np.asarray(acc_S, float), np.asarray(gyr_S, float), self.filter.b_acc,
@@ -639,7 +627,8 @@ def _bridges(method: str, params: Mapping[str, Any] | None) -> bool:
         base, _ = split_params(p, 1)
     except ValueError:
         return True  # the method itself names the bad parameter
-    return base_kind(base) == "eskf"
+    # gap_window_s = 0: no bridge, restart per segment (what the causal stream does)
+    return base_kind(base) == "eskf" and float(getattr(base, "gap_window_s", 1.0)) > 0.0
 
 
 def _resolved_pose_source(pose_source: Any, rec: Recording) -> Any:

@@ -10,9 +10,10 @@ initialised, finite samples) :meth:`MagShieldStream.step` runs five compiled cal
 ESKF step, readings + features, LSTM, correction) with little Python between them; any other
 frame (the first, a NaN sample, a bad timestamp, the frame after a timestamp gap, another base
 or pose source) takes the general path, which shares all state with it. Timestamp gaps are
-handled causally (:class:`~.pipeline.FusionStream`: the ESKF bridged on the one sample after the
-hole, the frame flagged): the numbers of ``run_method`` with ``gap_window_s = 0``, where the
-batch default looks 1 s past the hole. Figures: ``bench/bench_stream.py``.
+handled causally (:class:`~.pipeline.FusionStream`: the base filter and the corrector restart at
+the hole, the frame flagged): the numbers of ``run_method`` with ``gap_window_s = 0`` (segments),
+where the batch default bridges the ESKF on the 1 s past the hole. Figures:
+``bench/bench_stream.py``.
 
 Example::
 
@@ -105,6 +106,13 @@ class MagShieldStream:
                      t: float) -> StreamFrame:
         """:meth:`step` without the compiled fast path (the reference; same state)."""
         fr = self.fusion.step(acc_S, gyr_S, mag_S, t)
+        gap_s = float(self.fusion.gap_before_s)
+        if gap_s:
+            # The base restarted at the hole (FusionStream); the corrector restarts with it, as a
+            # restarted segment of the batch path, and the compiled path binds the new state.
+            self._correct = StreamingCorrector(self.corrector, R_SB=self.R_SB,
+                                               params=self.params.corrector)
+            self._fast = _FastFrame.build(self)
         mag_used = self.fusion.mag_used.copy()
         valid = self.fusion.base_valid.copy()  # (what the batch path's corrector sees)
         # Headings not referenced to a field yet (a dead magnetometer) are untrusted: the base's
@@ -117,7 +125,6 @@ class MagShieldStream:
             untrusted=untrusted)
         if not usable:
             valid[list(LEAF_INDICES)] = False
-        gap_s = float(self.fusion.gap_before_s)
         if gap_s:
             valid[:] = False  # the frame after a timestamp gap (as the batch path flags it)
         return StreamFrame(t=float(t), R_GS=R_GS, R_GB=R_GS @ self.R_SB, acc_G=acc_G,

@@ -96,9 +96,9 @@ def bridge_gap(st: ESKFState, acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.nd
     initialised IMU's orientation is re-estimated from the first W samples after the hole:
     every sample of specific force and field is turned into the first sample's frame through
     the gyro (bias removed), averaged (over a stride the accelerations of walking average
-    out), and the averages give R_GS by TRIAD. W = 1 is TRIAD of the one sample
-    (``gap_window_s = 0``; what the causal streaming path uses,
-    :class:`~magshield.method.pipeline.FusionStream`).
+    out), and the averages give R_GS by TRIAD (W = 1: TRIAD of the one sample). With
+    ``gap_window_s = 0`` the filter is restarted instead (run in segments; the causal streaming
+    path :class:`~magshield.method.pipeline.FusionStream` does the same).
 
     acc_S, gyr_S, mag_S: (W, N, 3) the samples after the hole (the first is the frame after
     it; mag_S None: no magnetometer, yaw kept); dt: s, their interval. Non-finite samples are
@@ -453,6 +453,9 @@ def eskf_batch(acc_S: np.ndarray, gyr_S: np.ndarray, mag_S: np.ndarray | None, t
         if g_idx.size and (g_idx[0] < 1 or g_idx[-1] >= T):
             raise ESKFInputError(f"gaps: frame indices must be in 1..{T - 1}, got "
                                  f"{g_idx.tolist()[:5]}")
+        if g_idx.size and not filt.params.gap_window_s > 0:
+            raise ESKFInputError("gap_window_s = 0 means no bridge: restart the filter at each "
+                                 "hole (run the segments separately, as run_method does)")
         rest = np.delete(np.diff(t), g_idx - 1)
         nominal = float(np.median(rest)) if rest.size else float(t[1] - t[0])
         W = max(1, int(round(filt.params.gap_window_s / nominal)))

@@ -105,10 +105,12 @@ class ESKFParams:
         :func:`magshield.method.gaps.gap_starts`) the filter keeps its biases and covariance and
         re-estimates the orientation from this much of the stream after the hole (gravity and
         field averaged in the first sample's frame through the gyro; :func:`.filter.bridge_gap`).
-        One stride (1 s) averages out the accelerations of walking; 0: the one sample after
-        the hole (TRIAD). Batch runs look this far ahead at each hole; the streaming path
-        (:class:`magshield.method.pipeline.FusionStream`) is causal and always bridges on
-        the one sample after the hole, which is batch with ``gap_window_s = 0``.
+        One stride (1 s) averages out the accelerations of walking. Batch runs look this far
+        ahead at each hole. 0: no bridge, the filter restarts at the hole (the run is cut into
+        segments), which is what the causal streaming path
+        (:class:`magshield.method.pipeline.FusionStream`) does: it cannot look ahead, and a
+        bridge on the one sample after the hole (TRIAD of a walking limb) was worse than a
+        restart (bench_gaps, tuning set: 18.3 against 10.4 deg).
     """
 
     acc_noise: float = 5e-2
