@@ -117,3 +117,27 @@ def test_magshield_stream_fast_path_and_batch_with_a_gap(rec_gap, tmp_path):
         np.testing.assert_array_equal(out.valid, batch.extras["valid"][i])
         np.testing.assert_array_equal(out.mag_used, batch.mag_used[i])
     assert len(calls) < rec.num_frames // 2  # most frames ran compiled
+
+
+def test_a_known_rate_finds_a_hole_before_the_second_frame(rec_gap):
+    from magshield.errors import ParamsError
+
+    rec = rec_gap
+    frames = [0, 150, 151]  # a 1.5 s hole right after the first frame
+    for rate_hz, expect in ((100.0, pytest.approx(1.5)), (None, 0.0)):
+        stream = _stream(rec, {"k": 1}, rate_hz=rate_hz)
+        gaps = []
+        for i in frames:
+            stream.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i])
+            gaps.append(stream.gap_before_s)
+        # with the rate known the second frame follows a hole; without it, the first step
+        # is the only step seen and cannot be judged
+        assert gaps[0] == 0.0 and gaps[1] == expect and gaps[2] == 0.0
+        assert stream.valid.all()
+    with pytest.raises(ParamsError, match="rate_hz"):
+        _stream(rec, {"k": 1}, rate_hz=0.0)
+    from magshield.method.stream import MagShieldStream
+
+    with pytest.raises(ParamsError, match="rate_hz"):
+        MagShieldStream(rate_hz=-1.0)  # handed on to its FusionStream
+    assert MagShieldStream(rate_hz=60.0).fusion.nominal_step() == pytest.approx(1 / 60)

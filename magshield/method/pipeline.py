@@ -63,7 +63,7 @@ from typing import Any
 
 import numpy as np
 
-from ..constants import GRAVITY_W, NUM_IMUS
+from ..constants import GRAVITY_W, MAX_RATE_HZ, NUM_IMUS
 from ..errors import ParamsError
 from ..readings import Readings
 from ..recording import Recording
@@ -217,6 +217,8 @@ class FusionStream:
                  R_GS0: np.ndarray | None = None, rate_hz: float | None = None,
                  mag_until_s: float | None = None, gap_params: GapParams | None = None
                  ) -> None:
+        if rate_hz is not None and not 0.0 < float(rate_hz) <= MAX_RATE_HZ:
+            raise ParamsError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz!r}")
         self.gap_params = gap_params or GapParams()
         self.rate_hz = rate_hz
         self._steps = np.zeros(GAP_HISTORY)  # ring of the last steps that were not holes, s

@@ -76,17 +76,19 @@ class MagShieldStream:
     calib_p_B (6, 3): the calibration (identity / zero when None); skeleton: the body for the
     IMU forward-kinematics poser (None: the default body); pose_source: as in
     :func:`~.pipeline.run_method`; corrector: a loaded :class:`YawCorrector` (None: the one at
-    ``params.corrector.weights``, the shipped weights by default).
+    ``params.corrector.weights``, the shipped weights by default); rate_hz: the nominal sampling
+    rate, Hz, if known (fixed-rate bases use it, and a timestamp hole before the second frame
+    is then recognised; None: from the timestamps, as :class:`~.pipeline.FusionStream`).
     """
 
     def __init__(self, params: MagShieldParams | None = None, *,
                  calib_R_SB: np.ndarray | None = None, calib_p_B: np.ndarray | None = None,
                  skeleton: Skeleton | None = None, pose_source: Any = None,
-                 corrector: YawCorrector | None = None) -> None:
+                 corrector: YawCorrector | None = None, rate_hz: float | None = None) -> None:
         self.params = params or MagShieldParams()
         self.fusion = FusionStream(self.params.base, self.params.detector,
                                    pose_source=pose_source, calib_R_SB=calib_R_SB,
-                                   calib_p_B=calib_p_B, skeleton=skeleton)
+                                   calib_p_B=calib_p_B, skeleton=skeleton, rate_hz=rate_hz)
         self.corrector = corrector or get_corrector(self.params.corrector.weights)
         self.R_SB = self.fusion.R_SB
         self._correct = StreamingCorrector(self.corrector, R_SB=self.R_SB,
