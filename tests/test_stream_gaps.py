@@ -73,9 +73,7 @@ def test_vqf_base_stream_restarts_at_the_hole_like_batch(rec_gap):
     (g,) = gap_starts(rec.t)
     batch = run_method(rec, "detector", params={"base": "vqf"})
     stream = _stream(rec, {"base": "vqf"}, rate_hz=100.0)
-    # (the last frame is left out: there the batch VQF base differs from its stream by ~2e-4,
-    # without any gap too; noted for the VQF base's owner)
-    for i in range(rec.num_frames - 1):
+    for i in range(rec.num_frames):
         R = stream.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i]).R_GS
         np.testing.assert_allclose(R, batch.R_GS[i], atol=1e-9, err_msg=f"frame {i}")
         assert stream.valid.all() == (i != g)
@@ -141,3 +139,23 @@ def test_a_known_rate_finds_a_hole_before_the_second_frame(rec_gap):
     with pytest.raises(ParamsError, match="rate_hz"):
         MagShieldStream(rate_hz=-1.0)  # handed on to its FusionStream
     assert MagShieldStream(rate_hz=60.0).fusion.nominal_step() == pytest.approx(1 / 60)
+
+
+def test_vqf_base_batch_equals_its_stream_past_its_rest_timers():
+    """VQF's timers count in steps of Ts: the batch path's median interval (0.00999...98) and a
+    stream's 1 / rate_hz (0.01) once differed in the 16th digit, and the k = 3 detector run on
+    the VQF base parted from its stream by 2e-3 rad at t = 3 s (base.sample_time rounds both)."""
+    pytest.importorskip("vqf")
+    from magshield.method.base import sample_time
+
+    assert sample_time(0.009999999999999787) == sample_time(0.01) == 0.01
+    assert sample_time(1 / 60) == pytest.approx(1 / 60, rel=1e-12)
+    rec = simulate(make_clip("walk_turns", duration_s=5.0, seed=1), scene="office",
+                   sensor="consumer", seed=1)
+    assert np.median(np.diff(rec.t)) != 0.01  # the float noise this is about
+    params = {"base": "vqf", "k": 3}
+    batch = run_method(rec, "detector", params=params)
+    stream = _stream(rec, params, rate_hz=100.0)
+    for i in range(rec.num_frames):
+        R = stream.step(rec.acc_S[i], rec.gyr_S[i], rec.mag_S[i], rec.t[i]).R_GS
+        np.testing.assert_allclose(R, batch.R_GS[i], atol=1e-9, err_msg=f"frame {i}")

@@ -92,6 +92,14 @@ class BaseFilter(Protocol):
     def b_acc(self) -> np.ndarray: ...
 
 
+def sample_time(dt: float) -> float:
+    """A sampling interval, s, with the timestamps' float noise rounded off (12 significant
+    digits: ``0.009999999999999787`` -> ``0.01``). VQF's rest and magnetic timers count in steps
+    of its sampling time, so a batch run (the median interval) and a stream (the first interval,
+    or ``1 / rate_hz``) must hand it the same number to give the same output."""
+    return float(f"{float(dt):.12g}")
+
+
 @dataclass
 class VQFBaseParams:
     """VQF as a base filter (``vqf.VQF`` parameters; defaults are VQF's own).
@@ -243,7 +251,7 @@ class VQFBase:
 
         if not (math.isfinite(Ts) and Ts > 0):
             raise ESKFInputError(f"VQF sampling time Ts = {Ts!r} must be finite and > 0")
-        self.Ts = float(Ts)
+        self.Ts = sample_time(Ts)
         kw = self.params.vqf_kwargs()
         self._filters = [VQF(self.Ts, **kw) for _ in range(self.n)]
         if self._R0 is not None:
