@@ -130,3 +130,13 @@ def test_every_cli_command_has_its_module():
     missing = [name for name, (mod, _) in COMMANDS.items()
                if not (PKG / "interface" / "commands" / f"{mod}.py").exists()]
     assert missing == []
+
+
+def test_method_parameters_load_without_torch():
+    # MagShieldParams (and so any suite or --params check) must not pull in torch: only the
+    # corrector's inference and training do.
+    code = ("import sys, magshield.method.params, magshield.method.pipeline; "
+            "print('torch' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=PKG.parent)
+    assert res.stdout.strip().splitlines()[-1] == "False"

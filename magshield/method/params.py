@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 from ..readings import Readings
 from ..recording import Recording
 from .base import DEFAULT_BASE, BaseParams, base_kind, base_params_from
-from .corrector.inference import CorrectorParams  # (imports torch)
+from .corrector.params import CorrectorParams
 from .detector import DetectorParams
 from .eskf import ESKFParams
 

@@ -3,6 +3,7 @@
 - :mod:`.features`: the 63 input numbers per frame; :mod:`.labels`: leaf-minus-root yaw errors;
 - :mod:`.model`: the network (Linear + LSTM 256 x 2 + (cos, sin) head) and checkpoint file;
 - :mod:`.weight`: the weight ``w`` and the rotation of the leaves about gravity;
+- :mod:`.params`: :class:`~.params.CorrectorParams` (no torch);
 - :mod:`.inference`: batch and streaming inference, :func:`correct_readings`;
 - :mod:`.train`: training from synthesised shards (``magshield train``).
 

@@ -28,8 +28,6 @@ disturbance, and the weight rises as for one.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -37,13 +35,12 @@ import torch
 
 from ...constants import LEAF_INDICES, NUM_IMUS, NUM_LEAVES, ROOT_INDEX
 from ...readings import Readings
-from ..lstm_kernel import WEIGHT_DTYPES, FastLSTM, make_lstm
+from ..lstm_kernel import FastLSTM, make_lstm
 from . import kernels as _kernels
 from .features import bone_orientations, corrector_inputs, untrusted_headings
 from .model import CheckpointError, YawCorrectorNet, load_checkpoint
-from .weight import WeightSchedule, any_disturbed, apply_yaw_correction, corrector_weight
-
-_PRECISIONS = ("float32", "bfloat16")
+from .params import PRECISIONS, CorrectorParams
+from .weight import any_disturbed, apply_yaw_correction, corrector_weight
 
 
 class YawCorrector:
@@ -71,8 +68,8 @@ class YawCorrector:
         features: (T, F) or (B, T, F), F = ``config.num_features``. Returns (T, 5) or (B, T, 5)
         rad.
         """
-        if precision not in _PRECISIONS:
-            raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         x = np.asarray(features, dtype=np.float32)
         single = x.ndim == 2
         if single:
@@ -111,60 +108,6 @@ class CorrectorStream:
         """One frame: feature (F,) -> Delta (5,) rad."""
         cs = self._lstm.step(feature).reshape(-1, 2)
         return np.arctan2(cs[:, 1], cs[:, 0]).astype(np.float64)
-
-
-@dataclass
-class CorrectorParams:
-    """Parameters of the correction stage.
-
-    schedule: name of the weight schedule (:data:`~.weight.WEIGHT_SCHEDULES`: ``paper``,
-        ``official``); ramp_s: override of its ramp time, s (None: the schedule's);
-    force_weight: None (the schedule decides) or a fixed weight in [0, 1] on every frame (the
-        "corrector forced on" ablation is 1.0);
-    weights: checkpoint path, None = the shipped weights;
-    precision: "float32" or "bfloat16" (batch inference only);
-    stream_weights: storage of the streaming LSTM's gate matrices: "float32" (the default:
-        streaming equals batch to float32 round-off) or "float16" (half the memory read per
-        frame, faster where that is the bottleneck; the angles move by the weights' rounding,
-        3.5e-5 rad on the shipped corrector over ``bench/bench_stream.py``'s recording).
-        Arithmetic is float32.
-    """
-
-    schedule: str = "paper"
-    ramp_s: float | None = None
-    force_weight: float | None = None
-    weights: str | None = None
-    precision: str = "float32"
-    stream_weights: str = "float32"
-
-    def __post_init__(self) -> None:
-        self.weight_schedule()  # names a bad schedule / ramp now, not mid-run
-        if self.force_weight is not None and not (
-                isinstance(self.force_weight, (int, float)) and 0 <= self.force_weight <= 1):
-            raise ValueError(f"corrector parameter force_weight must be in [0, 1] or None, "
-                             f"got {self.force_weight!r}")
-        if self.precision not in _PRECISIONS:
-            raise ValueError(f"corrector parameter precision must be one of {_PRECISIONS}, "
-                             f"got {self.precision!r}")
-        if self.stream_weights not in WEIGHT_DTYPES:
-            raise ValueError(f"corrector parameter stream_weights must be one of "
-                             f"{WEIGHT_DTYPES}, got {self.stream_weights!r}")
-
-    def weight_schedule(self) -> WeightSchedule:
-        s = WeightSchedule.named(self.schedule)
-        return s if self.ramp_s is None else replace(s, ramp_s=self.ramp_s)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None) -> CorrectorParams:
-        if d is not None and not isinstance(d, Mapping):
-            raise ValueError(f"params key 'corrector' must be a table of corrector parameters, "
-                             f"got {d!r}")
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown corrector parameter(s) {unknown}; known: {sorted(known)}")
-        return cls(**d)
 
 
 class StreamingCorrector:
